@@ -203,7 +203,7 @@ def banana(length: float, r: float, bend: float):
     t = np.linspace(-arc_half, arc_half, 24)
     path = np.stack([radius_of_arc * np.sin(t), np.zeros_like(t),
                      radius_of_arc * (1 - np.cos(t))], axis=1)
-    mesh = trimesh.creation.sweep_polygon(sg.Point(0, 0).buffer(r, resolution=4), path)
+    mesh = trimesh.creation.sweep_polygon(sg.Point(0, 0).buffer(r, quad_segs=4), path)
     # Taper: move each vertex toward its nearest path point by a factor that falls off to the tips.
     d = np.linalg.norm(mesh.vertices[:, None, :] - path[None, :, :], axis=2)
     k = np.argmin(d, axis=1)

@@ -148,6 +148,11 @@ def build_spec(scene: Scene, catalog: Catalog | None = None, visual_meshes: bool
     spec.modelname = "apeg_clutter"
     spec.option.timestep = TIMESTEP
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    # Elliptic friction cones with impratio 10 (as mujoco_playground's manipulation tasks): piles
+    # creep 5x less than with pyramidal cones (measured: 0.8 vs 4.0 mm/s, 30 objects), and
+    # frictional grasps slip less.
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    spec.option.impratio = 10.0
     spec.compiler.degree = False
     spec.add_material(name="table_mat", rgba=[0.62, 0.5, 0.38, 1.0])
     spec.worldbody.add_light(name="top", pos=[0, 0, 1.5], dir=[0, 0, -1],
@@ -308,7 +313,7 @@ def generate_scene(cfg: SceneConfig, catalog: Catalog | None = None) -> Scene:
         spread = 0.5 if (cfg.severe and i in targets) else 1.0
         sim.drop(i, sample_xy(i, spread), rng.uniform(low, high), rng)
         sim.simulate(cfg.settle_seconds, [i])
-    sim.simulate(cfg.settle_seconds, range(len(names)))
+    sim.simulate(3 * cfg.settle_seconds, range(len(names)))
     for _round in range(cfg.max_redrops + 1):
         outside = [i for i in range(len(names)) if not sim.inside(i, half)]
         if not outside:
@@ -324,7 +329,7 @@ def generate_scene(cfg: SceneConfig, catalog: Catalog | None = None) -> Scene:
         for i in outside:
             sim.drop(i, sample_xy(i, 0.5), rng.uniform(0.02, 0.06), rng)
             sim.simulate(cfg.settle_seconds, [i])
-        sim.simulate(cfg.settle_seconds, range(len(names)))
+        sim.simulate(3 * cfg.settle_seconds, range(len(names)))
     poses = np.stack([sim.pose(i) for i in range(len(names))])
     poses[:, 3:] /= np.linalg.norm(poses[:, 3:], axis=1, keepdims=True)
     return dataclasses.replace(scene, poses=poses)

@@ -1,0 +1,32 @@
+"""Shared fixtures: scenes are generated once per test session (settling costs seconds)."""
+
+import os
+import pathlib
+
+import pytest
+
+# JAX's persistent compilation cache: MJX compiles take 15-60 s on a CPU; reuse them across runs.
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",
+                      str(pathlib.Path.home() / ".cache" / "apeg_mjx" / "jax"))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
+
+
+@pytest.fixture(scope="session")
+def catalog():
+    from apeg_mjx.scene_gen.catalog import builtin_catalog
+
+    return builtin_catalog()
+
+
+@pytest.fixture(scope="session")
+def moderate_scene():
+    from apeg_mjx.scene_gen.scene import SceneConfig, generate_scene
+
+    return generate_scene(SceneConfig(objects=20, seed=0))
+
+
+@pytest.fixture(scope="session")
+def severe_scene():
+    from apeg_mjx.scene_gen.scene import SceneConfig, generate_scene
+
+    return generate_scene(SceneConfig(objects=30, seed=1))
