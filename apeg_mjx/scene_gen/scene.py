@@ -28,9 +28,15 @@ REST_LINEAR_SPEED = 0.005  # m/s: an object under this (and REST_ANGULAR_SPEED) 
 REST_ANGULAR_SPEED = 0.05  # rad/s
 PENETRATION_TOLERANCE = 0.003  # m: settled scenes have no contact deeper than this
 OBJECT_FRICTION = (0.8, 0.005, 0.0001)  # sliding, torsional, rolling (MuJoCo geom friction)
+# Spheres and capsules get condim 6 and rolling resistance (m): without it a ball rolls off the
+# pile and the table for ever. Contacts of boxes alone stay condim 3, the cheaper kind in MJX.
+ROUND_FRICTION = (0.8, 0.005, 0.002)
+ROUND_CONDIM = 6
 TABLE_FRICTION = (0.6, 0.005, 0.0001)
 OBJECT_DAMPING = 0.002  # N s/m on each free joint: stops balls rolling for ever on the plane
-COLLISION_GROUP = 3  # primitive collision geoms; visual meshes are group 2, contype 0
+COLLISION_GROUP = 3
+SEVERE_NEAR_TARGET = 0.85  # severe clutter: share of non-targets dropped around the targets
+SEVERE_SPREAD = 0.05  # m, std of their offset from the targets' centre  # primitive collision geoms; visual meshes are group 2, contype 0
 
 
 class SceneGenerationError(RuntimeError):
@@ -131,10 +137,12 @@ def _add_object(spec: mujoco.MjSpec, i: int, asset: ObjectAsset, pose, visual_me
     types = {"box": mujoco.mjtGeom.mjGEOM_BOX, "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE,
              "sphere": mujoco.mjtGeom.mjGEOM_SPHERE}
     for k, p in enumerate(asset.primitives):
+        rolls = p.kind in ("sphere", "capsule")
         body.add_geom(name=f"{body_name(i)}_col{k}", type=types[p.kind], size=list(p.size),
                       pos=list(p.pos), quat=list(p.quat), group=COLLISION_GROUP,
-                      friction=list(OBJECT_FRICTION), rgba=rgba[:3] + [0.5 if visual_meshes else 1.0],
-                      mass=0.0)
+                      friction=list(ROUND_FRICTION if rolls else OBJECT_FRICTION),
+                      condim=ROUND_CONDIM if rolls else 3,
+                      rgba=rgba[:3] + [0.5 if visual_meshes else 1.0], mass=0.0)
 
 
 def build_spec(scene: Scene, catalog: Catalog | None = None, visual_meshes: bool = True
@@ -297,9 +305,9 @@ def generate_scene(cfg: SceneConfig, catalog: Catalog | None = None) -> Scene:
     def sample_xy(i: int, spread: float) -> np.ndarray:
         margin = min(0.5 * sim.radius[i], 0.4 * half)
         lim = spread * (half - margin)
-        if cfg.severe and i not in targets and rng.random() < 0.75:
+        if cfg.severe and i not in targets and rng.random() < SEVERE_NEAR_TARGET:
             centre = np.mean([sim.pose(t)[:2] for t in targets], axis=0)
-            return np.clip(centre + rng.normal(scale=0.06, size=2), -lim, lim)
+            return np.clip(centre + rng.normal(scale=SEVERE_SPREAD, size=2), -lim, lim)
         return rng.uniform(-lim, lim, size=2)
 
     # Severe clutter: targets go down first, near the centre, and the rest piles over them.
@@ -333,3 +341,46 @@ def generate_scene(cfg: SceneConfig, catalog: Catalog | None = None) -> Scene:
     poses = np.stack([sim.pose(i) for i in range(len(names))])
     poses[:, 3:] /= np.linalg.norm(poses[:, 3:], axis=1, keepdims=True)
     return dataclasses.replace(scene, poses=poses)
+
+
+def target_occlusion(scene: Scene, catalog: Catalog | None = None,
+                     eye=(0.0, 0.0, 0.8), samples_per_target: int = 300) -> float:
+    """Occlusion rate of the instruction's targets seen from ``eye`` (world, m), in [0, 1].
+
+    Surface points of each target (its mesh vertices at the settled pose) are cast at from the
+    eye with ``mj_ray`` over the collision primitives; a point is occluded when another object is
+    hit more than 5 mm before it. A target's rate is its share of occluded points; the scene's is
+    the least occluded target's (one visible target is enough to find one). Points facing away
+    from the eye count as neither.
+    """
+    from apeg_mjx.scene_gen.collision import _quat_to_mat
+
+    catalog = catalog or builtin_catalog()
+    model = build_spec(scene, catalog, visual_meshes=False).compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    eye = np.asarray(eye, np.float64)
+    groups = np.zeros(6, np.uint8)
+    groups[COLLISION_GROUP] = 1
+    geom_id = np.zeros(1, np.int32)
+    rng = np.random.default_rng(0)
+    rates = []
+    for t in scene.target_ids:
+        mesh = object_asset(catalog[scene.object_names[t]]).mesh
+        R = _quat_to_mat(scene.poses[t, 3:])
+        pts = mesh.vertices @ R.T + scene.poses[t, :3]
+        normals = mesh.vertex_normals @ R.T
+        facing = np.einsum("ij,ij->i", normals, eye - pts) > 0
+        pts = pts[facing]
+        if len(pts) > samples_per_target:
+            pts = pts[rng.choice(len(pts), samples_per_target, replace=False)]
+        body = model.body(body_name(t)).id
+        hidden = 0
+        for p in pts:
+            vec = p - eye
+            dist = np.linalg.norm(vec)
+            hit = mujoco.mj_ray(model, data, eye, vec / dist, groups, 0, -1, geom_id)
+            if hit >= 0 and hit < dist - 0.005 and model.geom_bodyid[geom_id[0]] != body:
+                hidden += 1
+        rates.append(hidden / max(len(pts), 1))
+    return float(min(rates)) if rates else 1.0
