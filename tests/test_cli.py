@@ -1,0 +1,41 @@
+"""The scene_gen command line, in the exact forms the README and later issues use."""
+
+import subprocess
+import sys
+
+import mujoco
+
+
+def _run(*args):
+    return subprocess.run([sys.executable, "-m", "apeg_mjx.scene_gen", *args],
+                          capture_output=True, text=True)
+
+
+def test_scene_command_writes_loadable_deterministic_files(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    for out in (a, b):
+        r = _run("--objects", "20", "--seed", "0", "--out", str(out))
+        assert r.returncode == 0, r.stderr
+    for name in ("scene.xml", "case.txt", "scene.png"):
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name
+    assert (a / "scene.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    model = mujoco.MjModel.from_xml_path(str(a / "scene.xml"))
+    n_free = sum(model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE for j in range(model.njnt))
+    assert n_free == 20
+    # A case file rebuilds the same scene.
+    r = _run("--case", str(a / "case.txt"), "--out", str(tmp_path / "c"), "--no-png")
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "c" / "scene.xml").read_bytes() == (a / "scene.xml").read_bytes()
+
+
+def test_bad_instruction_lists_keywords_and_writes_nothing(tmp_path):
+    out = tmp_path / "out"
+    r = _run("--objects", "5", "--instruction", "Give me the spaceship", "--out", str(out))
+    assert r.returncode == 2
+    assert "names no known keyword" in r.stderr and "banana" in r.stderr
+    assert not out.exists()
+
+
+def test_bad_flag_value_is_named(tmp_path):
+    r = _run("--objects", "0", "--out", str(tmp_path))
+    assert r.returncode == 2 and "SceneConfig.objects=0" in r.stderr
