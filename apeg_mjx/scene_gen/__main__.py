@@ -66,7 +66,8 @@ def main(argv=None) -> int:
     from apeg_mjx.scene_gen.case_file import CaseFileError, read_case, write_case
     from apeg_mjx.scene_gen.language import UnknownKeywordError
     from apeg_mjx.scene_gen.render import render_png
-    from apeg_mjx.scene_gen.scene import SceneConfig, SceneGenerationError, generate_scene, scene_xml
+    from apeg_mjx.scene_gen.scene import (SceneConfig, SceneGenerationError, generate_scene,
+                                          scene_xml, target_occlusion)
     from apeg_mjx.scene_gen.user_catalog import CatalogError
     from apeg_mjx.io_utils import atomic_write_text
 
@@ -99,6 +100,8 @@ def main(argv=None) -> int:
     targets = ", ".join(f"{i} ({scene.object_names[i]})" for i in scene.target_ids)
     print(f"scene: {len(scene.object_names)} objects, instruction {scene.instruction!r}, "
           f"keyword {scene.keyword!r}, targets {targets}")
+    print(f"target occlusion rate from above (least occluded target): "
+          f"{target_occlusion(scene, catalog):.2f}")
     print(f"{'loaded' if args.case else 'generated and settled'} in {t_gen:.1f} s; wrote "
           f"{out / 'scene.xml'}, {out / 'case.txt'}" + ("" if args.no_png else f", {out / 'scene.png'}"))
     return 0

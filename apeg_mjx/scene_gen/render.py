@@ -61,7 +61,8 @@ def _draw(ax, scene: Scene, catalog: Catalog, axes: np.ndarray, title: str) -> N
             polys.append(cam[k, :, :2])
             depth.append(cam[k, :, 2].mean())
             colours.append((*rgb[k], 1.0))
-            edges.append((0, 0, 0, 1) if i in targets else "none")
+            # Non-targets get edges in their face colour: hides the anti-aliasing seams.
+            edges.append((0, 0, 0, 1) if i in targets else (*rgb[k], 1.0))
     order = np.argsort(depth)
     pc = PolyCollection([polys[k] for k in order], facecolors=[colours[k] for k in order],
                         edgecolors=[edges[k] for k in order], linewidths=0.15)
