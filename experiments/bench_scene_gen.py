@@ -27,6 +27,7 @@ import json
 import os
 import platform
 import statistics
+import sys
 import time
 
 import jax
@@ -46,7 +47,8 @@ from apeg_mjx.scene_gen.scene import SceneConfig, build_spec, generate_scene, sc
 SCENE_SIZES = (20, 30)
 C_STEPS = 2000
 
-console = Console()
+# Wide tables when piped to a file (rich defaults to 80 columns there).
+console = Console(width=None if sys.stdout.isatty() or "COLUMNS" in os.environ else 150)
 
 
 def timed(fn, *args, **kwargs):

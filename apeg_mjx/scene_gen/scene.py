@@ -28,15 +28,19 @@ REST_LINEAR_SPEED = 0.005  # m/s: an object under this (and REST_ANGULAR_SPEED) 
 REST_ANGULAR_SPEED = 0.05  # rad/s
 PENETRATION_TOLERANCE = 0.003  # m: settled scenes have no contact deeper than this
 OBJECT_FRICTION = (0.8, 0.005, 0.0001)  # sliding, torsional, rolling (MuJoCo geom friction)
-# Spheres and capsules get condim 6 and rolling resistance (m): without it a ball rolls off the
-# pile and the table for ever. Contacts of boxes alone stay condim 3, the cheaper kind in MJX.
+# Spheres and capsules get condim 6 and rolling resistance (m): with condim 3 a ball or a lying
+# can rolls off the pile and the table for ever. Box-only contacts stay condim 3, the cheaper
+# kind in MJX (measured: no slower step with condim 6 on round shapes, pyramidal cones).
 ROUND_FRICTION = (0.8, 0.005, 0.002)
 ROUND_CONDIM = 6
+PLACE_TRIES = 100  # random table spots tried when placing an object that keeps leaving
 TABLE_FRICTION = (0.6, 0.005, 0.0001)
 OBJECT_DAMPING = 0.002  # N s/m on each free joint: stops balls rolling for ever on the plane
 COLLISION_GROUP = 3
 SEVERE_NEAR_TARGET = 0.85  # severe clutter: share of non-targets dropped around the targets
-SEVERE_SPREAD = 0.05  # m, std of their offset from the targets' centre  # primitive collision geoms; visual meshes are group 2, contype 0
+SEVERE_SPREAD = 0.05  # m, std of their offset from the targets' centre
+SEVERE_COVER = 4  # severe clutter: this many objects right after the targets land on them
+SEVERE_COVER_SPREAD = 0.015  # m, std of those covering objects' offset  # primitive collision geoms; visual meshes are group 2, contype 0
 
 
 class SceneGenerationError(RuntimeError):
@@ -156,11 +160,10 @@ def build_spec(scene: Scene, catalog: Catalog | None = None, visual_meshes: bool
     spec.modelname = "apeg_clutter"
     spec.option.timestep = TIMESTEP
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    # Elliptic friction cones with impratio 10 (as mujoco_playground's manipulation tasks): piles
-    # creep 5x less than with pyramidal cones (measured: 0.8 vs 4.0 mm/s, 30 objects), and
-    # frictional grasps slip less.
-    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
-    spec.option.impratio = 10.0
+    # MuJoCo's pyramidal friction cones on purpose: measured on the 2-core CPU, 20 objects,
+    # 2 envs, an MJX step took 81 ms and compiled in 21 s, against 392 ms and 94 s with elliptic
+    # cones. (Elliptic cones with impratio 10 would cut the creep of settled piles from ~4 to
+    # ~0.8 mm/s.) Settling uses this same physics, so settled scenes rest where they are used.
     spec.compiler.degree = False
     spec.add_material(name="table_mat", rgba=[0.62, 0.5, 0.38, 1.0])
     spec.worldbody.add_light(name="top", pos=[0, 0, 1.5], dir=[0, 0, -1],
@@ -258,6 +261,53 @@ class _Settler:
         self.set_pose(i, np.array([xy[0], xy[1], z, *_random_quat(rng)]))
         mujoco.mj_forward(self.model, self.data)
 
+    def place_on_table(self, i: int, half: float, rng) -> bool:
+        """Put object i at rest on a free spot of the table (no drop): for objects that roll.
+
+        Tries random spots inside the workspace with a random yaw, lowest side down, until one
+        does not touch another object; False when none of PLACE_TRIES does.
+        """
+        self.parked.discard(i)
+        body = self.model.body(body_name(i)).id
+        for _ in range(PLACE_TRIES):
+            yaw = rng.uniform(-np.pi, np.pi)
+            q = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+            xy = rng.uniform(-(half - self.radius[i] * 0.5), half - self.radius[i] * 0.5, 2)
+            self.set_pose(i, np.array([xy[0], xy[1], 0.0, *q]))
+            mujoco.mj_forward(self.model, self.data)
+            # Lift until the lowest collision geom clears the table by 1 mm.
+            self.set_pose(i, np.array([xy[0], xy[1], 0.001 - self._lowest_point(body), *q]))
+            mujoco.mj_forward(self.model, self.data)
+            touching = self._touches_objects(body)
+            if not touching:
+                return True
+        return False
+
+    def _lowest_point(self, body: int) -> float:
+        """World z (m) of the lowest point of ``body``'s collision primitives."""
+        m, d = self.model, self.data
+        low = np.inf
+        for g in np.nonzero(m.geom_bodyid == body)[0]:
+            Rz = np.abs(d.geom_xmat[g].reshape(3, 3)[2])  # |z row|: extent of local axes along z
+            size = m.geom_size[g]
+            if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
+                reach = Rz @ size
+            elif m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE:
+                reach = Rz[2] * size[1] + size[0]
+            else:
+                reach = size[0]
+            low = min(low, d.geom_xpos[g, 2] - reach)
+        return float(low)
+
+    def _touches_objects(self, body: int) -> bool:
+        """Whether ``body`` penetrates another object (table contacts do not count)."""
+        for k in range(self.data.ncon):
+            c = self.data.contact[k]
+            b1, b2 = self.model.geom_bodyid[c.geom1], self.model.geom_bodyid[c.geom2]
+            if body in (b1, b2) and 0 not in (b1, b2) and c.dist < -0.001:
+                return True
+        return False
+
     def inside(self, i: int, half: float) -> bool:
         p = self.pose(i)
         return bool(abs(p[0]) <= half and abs(p[1]) <= half and p[2] > -0.01)
@@ -302,12 +352,14 @@ def generate_scene(cfg: SceneConfig, catalog: Catalog | None = None) -> Scene:
     sim = _Settler(scene, catalog)
     half = 0.5 * cfg.workspace_size
 
-    def sample_xy(i: int, spread: float) -> np.ndarray:
+    def sample_xy(i: int, spread: float, rank: int = SEVERE_COVER) -> np.ndarray:
         margin = min(0.5 * sim.radius[i], 0.4 * half)
         lim = spread * (half - margin)
-        if cfg.severe and i not in targets and rng.random() < SEVERE_NEAR_TARGET:
-            centre = np.mean([sim.pose(t)[:2] for t in targets], axis=0)
-            return np.clip(centre + rng.normal(scale=SEVERE_SPREAD, size=2), -lim, lim)
+        if cfg.severe and i not in targets and (rank < SEVERE_COVER
+                                                or rng.random() < SEVERE_NEAR_TARGET):
+            t = targets[rank % len(targets)]
+            sigma = SEVERE_COVER_SPREAD if rank < SEVERE_COVER else SEVERE_SPREAD
+            return np.clip(sim.pose(t)[:2] + rng.normal(scale=sigma, size=2), -lim, lim)
         return rng.uniform(-lim, lim, size=2)
 
     # Severe clutter: targets go down first, near the centre, and the rest piles over them.
@@ -317,9 +369,9 @@ def generate_scene(cfg: SceneConfig, catalog: Catalog | None = None) -> Scene:
     else:
         rng.shuffle(order)
     low, high = (0.06, 0.16) if cfg.severe else (0.02, 0.08)
-    for i in order:
+    for rank, i in enumerate(order):
         spread = 0.5 if (cfg.severe and i in targets) else 1.0
-        sim.drop(i, sample_xy(i, spread), rng.uniform(low, high), rng)
+        sim.drop(i, sample_xy(i, spread, rank - len(targets)), rng.uniform(low, high), rng)
         sim.simulate(cfg.settle_seconds, [i])
     sim.simulate(3 * cfg.settle_seconds, range(len(names)))
     for _round in range(cfg.max_redrops + 1):
@@ -334,8 +386,12 @@ def generate_scene(cfg: SceneConfig, catalog: Catalog | None = None) -> Scene:
                 + f"; settings: {settings}. Try fewer objects, a larger workspace or another seed.")
         for i in outside:
             sim._park(i)
+        # First rounds drop again near the centre; later ones place the object on a free spot of
+        # the table, which stops a ball that keeps rolling off the pile.
+        place = _round >= cfg.max_redrops // 2
         for i in outside:
-            sim.drop(i, sample_xy(i, 0.5), rng.uniform(0.02, 0.06), rng)
+            if not (place and sim.place_on_table(i, half, rng)):
+                sim.drop(i, sample_xy(i, 0.5), rng.uniform(0.02, 0.06), rng)
             sim.simulate(cfg.settle_seconds, [i])
         sim.simulate(3 * cfg.settle_seconds, range(len(names)))
     poses = np.stack([sim.pose(i) for i in range(len(names))])
