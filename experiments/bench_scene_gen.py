@@ -204,29 +204,35 @@ def mjx_times(m: mujoco.MjModel, num_envs: int, steps: int) -> dict:
             "env_steps_per_s": num_envs / batch_s, "qpos_finite": finite}
 
 
-def bench_mjx(num_envs: int, steps: int) -> dict:
+def bench_mjx(num_envs: int, steps: int, pair_limits) -> dict:
+    """Per scene size and MJX broadphase limit (custom numeric max_geom_pairs; 0 = none)."""
     out = {}
     for n in SCENE_SIZES:
         scene = generate_scene(SceneConfig(objects=n, seed=0))
-        m = build_spec(scene, visual_meshes=False).compile()
-        c_s, ncon = c_step_time(m, C_STEPS)
-        r = {"ngeom": int(m.ngeom), "nbody": int(m.nbody), "ncon_c": ncon,
-             "num_envs": num_envs, "mjx_steps": steps, "c_steps": C_STEPS, "c_step_s": c_s}
-        r.update(mjx_times(m, num_envs, steps))
-        r["mjx_over_c_per_env_step"] = r["batched_step_s"] / (num_envs * c_s)
-        console.log(f"mjx objects={n}: first call {r['first_call_s']:.1f} s, "
-                    f"step {1e3 * r['batched_step_s']:.1f} ms")
-        out[str(n)] = r
+        for pairs in pair_limits:
+            spec = build_spec(scene, visual_meshes=False)
+            if pairs:
+                spec.add_numeric(name="max_geom_pairs", data=[float(pairs)])
+            m = spec.compile()
+            c_s, ncon = c_step_time(m, C_STEPS)
+            r = {"objects": n, "max_geom_pairs": pairs, "ngeom": int(m.ngeom),
+                 "nbody": int(m.nbody), "ncon_c": ncon, "num_envs": num_envs,
+                 "mjx_steps": steps, "c_steps": C_STEPS, "c_step_s": c_s}
+            r.update(mjx_times(m, num_envs, steps))
+            r["mjx_over_c_per_env_step"] = r["batched_step_s"] / (num_envs * c_s)
+            console.log(f"mjx objects={n} max_geom_pairs={pairs}: first call "
+                        f"{r['first_call_s']:.1f} s, step {1e3 * r['batched_step_s']:.1f} ms")
+            out[f"{n}/{pairs}"] = r
     return out
 
 
 def print_mjx(res: dict, num_envs: int) -> None:
     table = Table(title=f"MJX (vmap over {num_envs} envs) vs MuJoCo C, seed-0 scenes")
-    for col in ("objects", "ngeom", "ncon (C)", "put_model s", "first call s",
+    for col in ("objects", "max_geom_pairs", "ngeom", "ncon (C)", "put_model s", "first call s",
                 "batched step ms", "env-steps/s", "C step ms", "C steps/s", "MJX/C per env-step"):
         table.add_column(col, justify="right")
     for n, r in res.items():
-        table.add_row(n, str(r["ngeom"]), str(r["ncon_c"]), f"{r['put_model_s']:.3f}",
+        table.add_row(str(r["objects"]), str(r["max_geom_pairs"] or "none"), str(r["ngeom"]), str(r["ncon_c"]), f"{r['put_model_s']:.3f}",
                       f"{r['first_call_s']:.1f}", f"{1e3 * r['batched_step_s']:.2f}",
                       f"{r['env_steps_per_s']:.1f}", f"{1e3 * r['c_step_s']:.3f}",
                       f"{1 / r['c_step_s']:.0f}", f"{r['mjx_over_c_per_env_step']:.1f}x")
@@ -246,6 +252,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--skip-coacd", action="store_true", help="skip the coacd benchmark")
     p.add_argument("--mjx-steps", type=int, default=50, help="batched MJX steps timed (default 50)")
     p.add_argument("--num-envs", type=int, default=2, help="MJX batch size (default 2)")
+    p.add_argument("--max-geom-pairs", type=int, nargs="+", default=[0, 64],
+                   help="MJX broadphase limits to compare, 0 = unlimited (default 0 64)")
     p.add_argument("--json", default=None, metavar="PATH", help="also write the results as JSON")
     args = p.parse_args(argv)
     if args.seeds < 1 or args.mjx_steps < 1 or args.num_envs < 1:
@@ -270,7 +278,7 @@ def main(argv=None) -> dict:
         results["coacd"] = bench_coacd(args.coacd_models)
         print_coacd(results["coacd"])
 
-    results["mjx"] = bench_mjx(args.num_envs, args.mjx_steps)
+    results["mjx"] = bench_mjx(args.num_envs, args.mjx_steps, args.max_geom_pairs)
     print_mjx(results["mjx"], args.num_envs)
 
     if args.json:
