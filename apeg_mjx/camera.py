@@ -1,0 +1,48 @@
+"""The wrist depth camera rendered inside jit: one ``mjx.ray`` per pixel, batched with vmap.
+
+Frames: MuJoCo cameras look along their -z axis with +y up and +x right. Pixel (row v, col u)
+has its centre at (u + 0.5, v + 0.5); row 0 is the top of the image. Depth is the z-depth along
+the optical axis in metres (what a RealSense reports), 0 where there is no return (a miss, or
+outside [near, far]). Segmentation is the object index (0..N-1) of the hit geom, -1 for the table
+and for no return.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from apeg_mjx.assets.ur5e_robotiq import CameraConfig
+
+
+def pixel_rays(camera: CameraConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Unit ray directions (H*W, 3) in the camera frame and each ray's z-depth per unit length."""
+    n, f = camera.resolution, camera.focal_px
+    c = 0.5 * n
+    v, u = np.meshgrid(np.arange(n) + 0.5, np.arange(n) + 0.5, indexing="ij")
+    d = np.stack([(u - c) / f, -(v - c) / f, -np.ones_like(u)], axis=-1).reshape(-1, 3)
+    norm = np.linalg.norm(d, axis=1)
+    return d / norm[:, None], 1.0 / norm
+
+
+def render_depth(mx, data, cam_pos, cam_mat, rays_cam, z_per_m, geom_object, geomgroup,
+                 near: float, far: float, resolution: int):
+    """(depth (H, W) float32 m, seg (H, W) int32) from a camera at world (cam_pos, cam_mat)."""
+    from mujoco import mjx
+
+    dirs = jnp.asarray(rays_cam) @ cam_mat.T  # camera -> world
+    dist, geom = jax.vmap(lambda v: mjx.ray(mx, data, cam_pos, v, geomgroup))(dirs)
+    depth = jnp.where(dist >= 0, dist * jnp.asarray(z_per_m), 0.0)
+    valid = (depth >= near) & (depth <= far)
+    depth = jnp.where(valid, depth, 0.0)
+    seg = jnp.where(valid & (geom >= 0), jnp.asarray(geom_object)[jnp.maximum(geom, 0)], -1)
+    shape = (resolution, resolution)
+    return depth.reshape(shape).astype(jnp.float32), seg.reshape(shape).astype(jnp.int32)
+
+
+def add_depth_noise(rng, depth, a: float, b: float):
+    """Gaussian depth noise with std a + b z^2 (m) on valid pixels; zeros stay zero."""
+    std = a + b * depth ** 2
+    noisy = depth + std * jax.random.normal(rng, depth.shape)
+    return jnp.where(depth > 0, noisy, 0.0)

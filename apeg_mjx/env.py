@@ -1,0 +1,331 @@
+"""The batched grasp environment in MJX: reset / step on a flax.struct State, vmapped over envs.
+
+One env step is one grasp-observe cycle: execute a 6-DoF grasp, then move the camera to the
+chosen view and observe. Style of mujoco_playground / brax: ``reset(rng) -> State`` and
+``step(state, action) -> State`` are pure and jittable for one env; ``BatchedGraspEnv`` vmaps
+them.
+
+Grasp execution (documented simplification): moves between poses far apart (view -> pre-grasp,
+lift -> next view) are kinematic: the arm is placed at the target joints, with the straight
+joint-space path checked for collisions at ``collision_checks`` waypoints. The approach (10 cm
+along the gripper axis), closing, lift (15 cm up) and hold are simulated in MJX with the arm's
+and gripper's position actuators, so the outcome is decided by contact physics. Outcomes:
+
+- ``SUCCESS``: an object rose at least ``lift_success`` (10 cm) above where it lay and is still
+  up after the hold; it then leaves the scene (parked far away on the table plane);
+- ``FAILURE``: nothing was lifted;
+- ``INFEASIBLE``: an IK failure, or during the motion an arm link (not the fingers) touched
+  anything, or any robot geom touched the table. (The paper checks the final pose only.)
+
+A non-finite physics state marks that env failed and resets it (``metrics['nonfinite']``).
+Motion time is the joint-space distance over the UR5e's speed limits, summed over the segments.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+
+from apeg_mjx.assets import ur5e_robotiq as robot
+from apeg_mjx.camera import add_depth_noise, pixel_rays, render_depth
+from apeg_mjx.config import check_choice, check_range, field
+from apeg_mjx.ik import make_jax_ik
+from apeg_mjx.world import RAY_GEOMGROUP, World, initial_qpos
+
+SUCCESS, FAILURE, INFEASIBLE = 0, 1, 2
+OUTCOME_NAMES = ("success", "failure", "infeasible")
+GRIPPER_OPEN, GRIPPER_CLOSED = 0.0, 255.0  # 2F-85 actuator control range
+PARK_XY = (5.0, 5.0)  # m: removed objects rest on the table plane far from everything
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Grasp-execution settings (seconds of simulated time, metres)."""
+
+    impl: str = field("jax", "MJX backend: jax (tested) or warp (needs warp-lang)",
+                      choices=("jax", "warp"))
+    approach_distance: float = field(0.10, "pre-grasp offset along the gripper axis, m")
+    lift_height: float = field(0.15, "lift after closing, m")
+    lift_success: float = field(0.10, "an object this much above its start is lifted, m")
+    approach_seconds: float = field(0.25, "simulated approach time")
+    close_seconds: float = field(0.35, "simulated closing time")
+    lift_seconds: float = field(0.40, "simulated lift time")
+    hold_seconds: float = field(0.20, "simulated hold time after the lift")
+    collision_checks: int = field(8, "waypoints checked on each kinematic move")
+    collision_depth: float = field(0.002, "penetration that counts as a collision, m")
+
+    def __post_init__(self):
+        check_choice("EnvConfig.impl", self.impl, ("jax", "warp"))
+        check_range("EnvConfig.approach_distance", self.approach_distance, 0.0, 0.3)
+        check_range("EnvConfig.lift_height", self.lift_height, 0.0, 0.5)
+        check_range("EnvConfig.lift_success", self.lift_success, 0.0, self.lift_height)
+        for name in ("approach_seconds", "close_seconds", "lift_seconds", "hold_seconds"):
+            check_range(f"EnvConfig.{name}", getattr(self, name), 0.01, 5.0)
+        check_range("EnvConfig.collision_checks", self.collision_checks, 1, 64)
+
+
+@struct.dataclass
+class Observation:
+    depth: jax.Array  # (H, W) float32, m, 0 = no data
+    seg: jax.Array  # (H, W) int32, object index, -1 = table / none
+    cam_pos: jax.Array  # (3,) world, m
+    cam_mat: jax.Array  # (3, 3) camera-to-world rotation (camera looks along -z)
+
+
+@struct.dataclass
+class GraspAction:
+    """A grasp at the pinch point and the view to move to afterwards (world frame).
+
+    ``rot`` columns: gripper x, closing direction (y), approach direction (z).
+    """
+
+    pos: jax.Array  # (3,) m
+    rot: jax.Array  # (3, 3)
+    width: jax.Array  # () m, opening before the approach (0..0.085)
+    view_q: jax.Array  # (6,) arm joints of the next view, rad
+
+
+@struct.dataclass
+class State:
+    data: object  # mjx.Data
+    obs: Observation
+    reward: jax.Array
+    done: jax.Array
+    metrics: dict
+    info: dict
+
+
+class GraspEnv:
+    """One env over a ``World`` and a bank of scene arrangements of the same objects."""
+
+    def __init__(self, world: World, bank_qpos: np.ndarray, bank_targets: np.ndarray,
+                 cfg: EnvConfig = EnvConfig()):
+        from mujoco import mjx
+
+        if cfg.impl != "jax":
+            raise NotImplementedError("EnvConfig.impl='warp' needs warp-lang, which the GPU image "
+                                      "cannot install; only impl='jax' is available")
+        if bank_qpos.ndim != 2 or bank_qpos.shape[1] != world.model.nq:
+            raise ValueError(f"bank_qpos has shape {bank_qpos.shape}, expected (B, {world.model.nq})")
+        if bank_targets.shape != (bank_qpos.shape[0], world.num_objects):
+            raise ValueError(f"bank_targets has shape {bank_targets.shape}, expected "
+                             f"({bank_qpos.shape[0]}, {world.num_objects})")
+        self.world, self.cfg = world, cfg
+        m = world.model
+        self.mx = world.mx
+        self.bank_qpos = jnp.asarray(bank_qpos, jnp.float32)
+        self.bank_targets = jnp.asarray(bank_targets, bool)
+        self.data0 = mjx.make_data(self.mx)
+        self.rays, self.z_per_m = pixel_rays(world.camera)
+        self.ik = make_jax_ik(world.camera, robot.PINCH_SITE)
+        self.dt = float(m.opt.timestep)
+        robot_body = np.zeros(m.nbody, bool)
+        robot_body[m.body(robot.PREFIX + "base").id:] = True  # the robot is attached last
+        gripper_first = m.body(robot.GRIPPER + "base_mount").id
+        self.robot_geom = jnp.asarray(robot_body[m.geom_bodyid])
+        self.arm_geom = jnp.asarray(robot_body[m.geom_bodyid] & (m.geom_bodyid < gripper_first))
+        self.table_geom = jnp.asarray(m.geom_bodyid == 0)
+        self.finger_act = m.actuator(robot.GRIPPER + "fingers_actuator").id
+        self.arm_act = jnp.asarray([m.actuator(robot.PREFIX + a).id for a in (
+            "shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")])
+        self.object_qadr = jnp.asarray(world.object_qadr)
+        self.object_vadr = jnp.asarray(world.object_vadr)
+        self.arm_qadr = jnp.asarray(world.arm_qadr)
+        self.arm_vadr = jnp.asarray(world.arm_vadr)
+        self.home_q = jnp.asarray(robot.HOME_Q, jnp.float32)
+
+    # --- observation ------------------------------------------------------------------------
+
+    def observe(self, data, rng=None) -> Observation:
+        from mujoco import mjx
+
+        d = mjx.kinematics(self.mx, data)
+        d = mjx.camlight(self.mx, d)
+        w, cam = self.world, self.world.camera_id
+        pos, mat = d.cam_xpos[cam], d.cam_xmat[cam]
+        depth, seg = render_depth(self.mx, d, pos, mat, self.rays, self.z_per_m, w.geom_object,
+                                  RAY_GEOMGROUP, w.camera.near, w.camera.far,
+                                  w.camera.resolution)
+        if rng is not None and (w.camera.noise_a > 0 or w.camera.noise_b > 0):
+            depth = add_depth_noise(rng, depth, w.camera.noise_a, w.camera.noise_b)
+        return Observation(depth, seg, pos, mat)
+
+    # --- reset ------------------------------------------------------------------------------
+
+    def reset(self, rng) -> State:
+        rng, pick = jax.random.split(rng)
+        k = jax.random.randint(pick, (), 0, self.bank_qpos.shape[0])
+        return self._reset_to(rng, k)
+
+    def _reset_to(self, rng, k) -> State:
+        from mujoco import mjx
+
+        data = self.data0.replace(qpos=self.bank_qpos[k],
+                                  ctrl=self.data0.ctrl.at[self.arm_act].set(self.bank_qpos[k][self.arm_qadr]))
+        data = mjx.forward(self.mx, data)
+        n = self.world.num_objects
+        info = {"rng": rng, "scene": k, "targets": self.bank_targets[k],
+                "removed": jnp.zeros(n, bool), "grasps": jnp.zeros((), jnp.int32),
+                "outcome": jnp.full((), -1, jnp.int32), "grasped": jnp.full((), -1, jnp.int32),
+                "motion_time": jnp.zeros(())}
+        metrics = {"nonfinite": jnp.zeros((), jnp.int32), "success": jnp.zeros(()),
+                   "target_success": jnp.zeros(())}
+        return State(data, self.observe(data), jnp.zeros(()), jnp.zeros((), bool), metrics, info)
+
+    # --- motion helpers ---------------------------------------------------------------------
+
+    def _collides(self, data, arm_only: jax.Array):
+        """Robot contact deeper than cfg.collision_depth with the scene (arm links, or table)."""
+        c = data._impl.contact
+        g1, g2 = c.geom[:, 0], c.geom[:, 1]
+        deep = c.dist < -self.cfg.collision_depth
+        robot_scene = self.robot_geom[g1] ^ self.robot_geom[g2]
+        arm = self.arm_geom[g1] | self.arm_geom[g2]
+        table = self.table_geom[g1] | self.table_geom[g2]
+        bad = jnp.where(arm_only, arm | table, True)
+        return jnp.any(deep & robot_scene & bad)
+
+    def _kinematic_move(self, data, q_from, q_to):
+        """Place the arm at q_to; True if the straight joint path hits the scene on the way."""
+        from mujoco import mjx
+
+        def check(alpha):
+            q = q_from + alpha * (q_to - q_from)
+            d = mjx.kinematics(self.mx, data.replace(qpos=data.qpos.at[self.arm_qadr].set(q)))
+            d = mjx.collision(self.mx, d)
+            return self._collides(d, jnp.array(True))
+
+        alphas = jnp.linspace(0.0, 1.0, self.cfg.collision_checks + 1)[1:]
+        hit = jnp.any(jax.vmap(check)(alphas))
+        qpos = data.qpos.at[self.arm_qadr].set(q_to)
+        qvel = data.qvel.at[self.arm_vadr].set(0.0)
+        ctrl = data.ctrl.at[self.arm_act].set(q_to)
+        return data.replace(qpos=qpos, qvel=qvel, ctrl=ctrl), hit
+
+    def _simulate(self, data, waypoints, phases):
+        """Drive the arm through joint ``waypoints`` (K+1, 6) in ``phases`` of (seconds, gripper).
+
+        Phase k moves linearly from waypoint k to k+1 with the gripper control given; one
+        ``lax.scan`` over all physics steps (one compiled mjx.step). Returns the data and whether
+        the robot hit the scene (arm links, or the table) on the way.
+        """
+        from mujoco import mjx
+
+        counts = [max(int(round(sec / self.dt)), 1) for sec, _ in phases]
+        seg = np.concatenate([np.full(c, k) for k, c in enumerate(counts)])
+        alpha = np.concatenate([(np.arange(c) + 1) / c for c in counts])
+        grip = np.concatenate([np.full(c, g) for c, (_, g) in zip(counts, phases)])
+        targets = waypoints[seg] + alpha[:, None] * (waypoints[seg + 1] - waypoints[seg])
+
+        def body(carry, x):
+            d, hit = carry
+            q_target, g = x
+            ctrl = d.ctrl.at[self.arm_act].set(q_target).at[self.finger_act].set(g)
+            d = mjx.step(self.mx, d.replace(ctrl=ctrl))
+            return (d, hit | self._collides(d, jnp.array(True))), None
+
+        (data, hit), _ = jax.lax.scan(body, (data, jnp.array(False)),
+                                      (targets, jnp.asarray(grip, jnp.float32)))
+        return data, hit
+
+    def motion_time(self, *qs) -> jax.Array:
+        """Seconds to move through joint waypoints at the UR5e speed limits."""
+        vmax = jnp.asarray(robot.JOINT_SPEED_LIMIT)
+        return sum(jnp.max(jnp.abs(b - a) / vmax) for a, b in zip(qs[:-1], qs[1:]))
+
+    # --- step -------------------------------------------------------------------------------
+
+    def step(self, state: State, action: GraspAction) -> State:
+        cfg = self.cfg
+        data = state.data
+        q_now = data.qpos[self.arm_qadr]
+        approach = action.rot[:, 2]
+        pre = action.pos - cfg.approach_distance * approach
+        lift = action.pos + jnp.array([0.0, 0.0, cfg.lift_height])
+        # One vmapped IK (one compile) for pre-grasp, grasp and lift, all seeded from q_now.
+        qs, oks, _, _ = jax.vmap(self.ik, in_axes=(None, 0, None))(
+            q_now, jnp.stack([pre, action.pos, lift]), action.rot)
+        q_pre, q_grasp, q_lift = qs[0], qs[1], qs[2]
+        reachable = jnp.all(oks)
+        # Open the gripper (instantly: it opens while the arm travels), move, approach, close, lift.
+        z0 = data.qpos[self.object_qadr + 2]
+        d, hit_move = self._kinematic_move(data, q_now, q_pre)
+        d, hit_sim = self._simulate(
+            d, jnp.stack([q_pre, q_grasp, q_grasp, q_lift, q_lift]),
+            [(cfg.approach_seconds, GRIPPER_OPEN), (cfg.close_seconds, GRIPPER_CLOSED),
+             (cfg.lift_seconds, GRIPPER_CLOSED), (cfg.hold_seconds, GRIPPER_CLOSED)])
+        rise = d.qpos[self.object_qadr + 2] - z0
+        rise = jnp.where(state.info["removed"], -jnp.inf, rise)
+        grasped = jnp.argmax(rise)
+        lifted = rise[grasped] >= cfg.lift_success
+        collided = hit_move | hit_sim
+        feasible = reachable & ~collided
+        outcome = jnp.where(~feasible, INFEASIBLE, jnp.where(lifted, SUCCESS, FAILURE))
+        # An infeasible grasp leaves the scene as it was (the motion is not executed).
+        d = jax.tree_util.tree_map(lambda a, b: jnp.where(feasible, a, b), d, data)
+        # The grasped object leaves the scene; the gripper opens; the arm goes to the next view.
+        success = outcome == SUCCESS
+        park = jnp.array([PARK_XY[0] + 0.5 * grasped, PARK_XY[1], 0.1, 1.0, 0.0, 0.0, 0.0])
+        qadr = self.object_qadr[grasped]
+        new_obj = jnp.where(success, park, jax.lax.dynamic_slice(d.qpos, (qadr,), (7,)))
+        qpos = jax.lax.dynamic_update_slice(d.qpos, new_obj, (qadr,))
+        vadr = self.object_vadr[grasped]
+        qvel = jnp.where(success, jax.lax.dynamic_update_slice(d.qvel, jnp.zeros(6), (vadr,)),
+                         d.qvel)
+        d = d.replace(qpos=qpos, qvel=qvel, ctrl=d.ctrl.at[self.finger_act].set(GRIPPER_OPEN))
+        q_end = d.qpos[self.arm_qadr]
+        d, _ = self._kinematic_move(d, q_end, action.view_q)
+        from mujoco import mjx
+
+        d = mjx.forward(self.mx, d)
+        removed = state.info["removed"] | (success & (jnp.arange(self.world.num_objects) == grasped))
+        target_hit = success & state.info["targets"][grasped]
+        motion = jnp.where(feasible, self.motion_time(q_now, q_pre, q_grasp, q_lift, action.view_q),
+                           self.motion_time(q_now, action.view_q))
+        rng, obs_rng = jax.random.split(state.info["rng"])
+        info = {**state.info, "rng": rng, "removed": removed, "grasps": state.info["grasps"] + 1,
+                "outcome": outcome.astype(jnp.int32),
+                "grasped": jnp.where(success, grasped, -1).astype(jnp.int32),
+                "motion_time": motion}
+        reward = jnp.where(target_hit, 10.0, jnp.where(outcome == INFEASIBLE, -2.0, -1.0))
+        new = State(d, self.observe(d, obs_rng), reward, target_hit, dict(state.metrics), info)
+        return self._reset_if_nonfinite(new, state)
+
+    def _reset_if_nonfinite(self, new: State, old: State) -> State:
+        finite = jnp.all(jnp.isfinite(new.data.qpos)) & jnp.all(jnp.isfinite(new.data.qvel))
+        fresh = self._reset_to(new.info["rng"], old.info["scene"])
+        fresh_info = {**fresh.info, "outcome": jnp.array(FAILURE, jnp.int32),
+                      "grasps": new.info["grasps"], "motion_time": new.info["motion_time"]}
+        fresh = fresh.replace(info=fresh_info, reward=jnp.array(-1.0), done=jnp.array(True))
+        out = jax.tree_util.tree_map(lambda a, b: jnp.where(finite, a, b), new, fresh)
+        metrics = {**new.metrics, "nonfinite": new.metrics["nonfinite"] + (~finite).astype(jnp.int32)}
+        return out.replace(metrics=metrics)
+
+
+class BatchedGraspEnv:
+    """vmap over envs of GraspEnv.reset / step, jitted once each."""
+
+    def __init__(self, env: GraspEnv):
+        self.env = env
+        self.reset = jax.jit(jax.vmap(env.reset))
+        self.step = jax.jit(jax.vmap(env.step))
+
+
+def scene_bank(world: World, scenes) -> tuple[np.ndarray, np.ndarray]:
+    """(qpos (B, nq), targets (B, N)) for scenes of the world's object list, arm at home."""
+    qs, ts = [], []
+    for sc in scenes:
+        if sc.object_names != world.scene.object_names:
+            raise ValueError("every scene of a bank must hold the world's objects in its order; "
+                             "a new object set needs a new World (and a recompile)")
+        qs.append(initial_qpos(dataclasses.replace(world, scene=sc)))
+        t = np.zeros(world.num_objects, bool)
+        t[list(sc.target_ids)] = True
+        ts.append(t)
+    return np.stack(qs), np.stack(ts)
+
