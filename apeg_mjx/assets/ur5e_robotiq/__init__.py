@@ -120,6 +120,7 @@ def robot_spec(camera: CameraConfig = CameraConfig()) -> mujoco.MjSpec:
             geom.meshname = ""
     gripper.option.cone = ur.option.cone  # keep the scene's pyramidal cones (see scene.py)
     gripper.option.impratio = ur.option.impratio
+    gripper.option.integrator = ur.option.integrator
     base = gripper.body("base")
     base.add_camera(name="wrist_camera", pos=list(camera.mount_offset), quat=[0, 1, 0, 0],
                     fovy=camera.fovy_deg)
@@ -153,6 +154,7 @@ def arm_model(camera: CameraConfig = CameraConfig()) -> mujoco.MjModel:
     """The robot alone, placed as in the world (for IK and the view table)."""
     spec = mujoco.MjSpec()
     spec.compiler.degree = False
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST  # as the scene's
     attach_robot(spec, camera)
     return spec.compile()
 

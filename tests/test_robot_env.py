@@ -1,0 +1,173 @@
+"""Robot model, wrist camera, IK and the batched grasp environment (CPU, 2 envs)."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from apeg_mjx.assets import ur5e_robotiq as robot
+from apeg_mjx.ik import POS_TOL, ROT_TOL, MinkIK, look_at, make_jax_ik, rotation_angle
+from apeg_mjx.scene_gen.scene import Scene
+from apeg_mjx.world import RAY_GEOMGROUP, build_world, initial_qpos
+
+TOP_DOWN = np.array([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]])  # columns: x, closing y, approach z
+
+
+@pytest.fixture(scope="session")
+def mink_ik():
+    return MinkIK()
+
+
+@pytest.fixture(scope="session")
+def view_q(mink_ik):
+    res = mink_ik.solve(robot.CAMERA_SITE, [0, 0, 0.5], look_at([0, 0, 0.5], [0, 0, 0]),
+                        robot.HOME_Q)
+    assert res.ok
+    return res.q
+
+
+def test_world_goes_into_mjx(moderate_scene):
+    world = build_world(moderate_scene)
+    m = world.model
+    assert world.mx.ngeom == m.ngeom
+    # Only primitives collide (no meshes, no cylinders), robot geoms in group 4.
+    colliding = (m.geom_contype != 0) | (m.geom_conaffinity != 0)
+    assert {int(t) for t in m.geom_type[colliding]} <= {
+        int(mujoco.mjtGeom.mjGEOM_PLANE), int(mujoco.mjtGeom.mjGEOM_BOX),
+        int(mujoco.mjtGeom.mjGEOM_CAPSULE), int(mujoco.mjtGeom.mjGEOM_SPHERE)}
+    assert np.all(m.geom_group[(world.geom_object < 0) & colliding & (m.geom_bodyid > 0)] == 4)
+
+
+def test_depth_and_segmentation_match_mujoco_c(moderate_scene, view_q):
+    from mujoco import mjx
+
+    from apeg_mjx.camera import pixel_rays, render_depth
+
+    world = build_world(moderate_scene)
+    m = world.model
+    d = mujoco.MjData(m)
+    d.qpos[:] = initial_qpos(world, view_q)
+    mujoco.mj_forward(m, d)
+    rays, z_per_m = pixel_rays(world.camera)
+    cam = world.camera_id
+    depth, seg = jax.jit(lambda dx: render_depth(
+        world.mx, dx, dx.cam_xpos[cam], dx.cam_xmat[cam], rays, z_per_m, world.geom_object,
+        RAY_GEOMGROUP, world.camera.near, world.camera.far, world.camera.resolution))(
+        mjx.put_data(m, d))
+    depth, seg = np.asarray(depth).ravel(), np.asarray(seg).ravel()
+    R, p = d.cam_xmat[cam].reshape(3, 3), d.cam_xpos[cam]
+    gid = np.zeros(1, np.int32)
+    groups = np.array(RAY_GEOMGROUP, np.uint8)
+    for k in np.random.default_rng(0).choice(len(rays), 300, replace=False):
+        dist = mujoco.mj_ray(m, d, p, R @ rays[k], groups, 1, -1, gid)
+        ref = dist * z_per_m[k] if dist >= 0 else 0.0
+        assert abs(depth[k] - ref) < 0.002
+        assert seg[k] == (world.geom_object[gid[0]] if dist >= 0 else -1)
+    assert len(np.unique(seg[seg >= 0])) >= 5  # the camera sees the pile
+    # Intrinsics: the optical-axis pixel of a downward camera at 0.5 m reads the table depth.
+    f = world.camera.focal_px
+    assert np.isclose(f, 32 / np.tan(np.radians(29.0)))
+
+
+def test_mink_ik_reaches_fk_targets_and_reports_unreachable(mink_ik, view_q):
+    rng = np.random.default_rng(1)
+    for _ in range(8):
+        q = np.asarray(view_q) + rng.uniform(-0.3, 0.3, 6)
+        pos, R = mink_ik.fk(q, robot.PINCH_SITE)
+        res = mink_ik.solve(robot.PINCH_SITE, pos, R, view_q)
+        assert res.ok
+        p2, R2 = mink_ik.fk(res.q, robot.PINCH_SITE)
+        assert np.linalg.norm(p2 - pos) < POS_TOL and rotation_angle(R2, R) < ROT_TOL
+    far = mink_ik.solve(robot.PINCH_SITE, [1.6, 0.0, 0.05], TOP_DOWN, view_q)
+    assert not far.ok and far.pos_err > 0.1
+
+
+def test_jax_ik_agrees_with_mink(mink_ik, view_q):
+    solve = jax.jit(jax.vmap(make_jax_ik(), in_axes=(None, 0, 0)))
+    rng = np.random.default_rng(2)
+    targets = [mink_ik.fk(np.asarray(view_q) + rng.uniform(-0.25, 0.25, 6), robot.PINCH_SITE)
+               for _ in range(6)]
+    pos = jnp.asarray(np.stack([t[0] for t in targets]), jnp.float32)
+    rot = jnp.asarray(np.stack([t[1] for t in targets]), jnp.float32)
+    q, ok, _, _ = solve(jnp.asarray(view_q, jnp.float32), pos, rot)
+    assert bool(jnp.all(ok))
+    for k, (p, R) in enumerate(targets):
+        ref = mink_ik.solve(robot.PINCH_SITE, p, R, view_q)
+        pj, Rj = mink_ik.fk(np.asarray(q[k], np.float64), robot.PINCH_SITE)
+        pm, Rm = mink_ik.fk(ref.q, robot.PINCH_SITE)
+        assert np.linalg.norm(pj - pm) < POS_TOL and rotation_angle(Rj, Rm) < ROT_TOL
+
+
+def test_view_table_keeps_only_reachable_views(mink_ik, tmp_path, monkeypatch):
+    from apeg_mjx.views import ViewConfig, fibonacci_hemisphere, view_table
+
+    monkeypatch.setenv("APEG_MJX_CACHE", str(tmp_path))
+    cfg = ViewConfig(density=12)
+    pts = fibonacci_hemisphere(cfg)
+    assert np.allclose(np.linalg.norm(pts, axis=1), cfg.radius)
+    assert np.all(pts[:, 2] >= cfg.radius * np.sin(np.radians(cfg.min_elevation_deg)) - 1e-9)
+    table = view_table(cfg)
+    assert 0 < len(table) <= table.candidates == len(pts)
+    for p, R, q in zip(table.positions, table.rotations, table.joints):
+        p2, R2 = mink_ik.fk(q, robot.CAMERA_SITE)
+        assert np.linalg.norm(p2 - p) < POS_TOL and rotation_angle(R2, R) < ROT_TOL
+    assert len(list((tmp_path / "views").glob("*.npz"))) == 1
+    again = view_table(cfg)  # from the cache
+    np.testing.assert_array_equal(again.joints, table.joints)
+
+
+@pytest.fixture(scope="session")
+def box_env():
+    from apeg_mjx.env import BatchedGraspEnv, GraspEnv, scene_bank
+
+    scene = Scene("Give me the block", "block", ("block_red",),
+                  np.array([[0.05, 0.0, 0.02, 1.0, 0.0, 0.0, 0.0]]), (0,))
+    world = build_world(scene)
+    bank_q, bank_t = scene_bank(world, [scene])
+    return BatchedGraspEnv(GraspEnv(world, bank_q, bank_t))
+
+
+def _action(positions, view_q):
+    from apeg_mjx.env import GraspAction
+
+    n = len(positions)
+    R = jnp.asarray(TOP_DOWN, jnp.float32)
+    return GraspAction(pos=jnp.asarray(positions, jnp.float32), rot=jnp.stack([R] * n),
+                       width=jnp.full((n,), 0.085), view_q=jnp.stack([jnp.asarray(view_q,
+                                                                                  jnp.float32)] * n))
+
+
+def test_grasp_box_succeeds_empty_table_fails(box_env, view_q):
+    from apeg_mjx.env import FAILURE, SUCCESS
+
+    state = box_env.reset(jax.random.split(jax.random.PRNGKey(0), 2))
+    out = box_env.step(state, _action([[0.05, 0.0, 0.025], [0.2, 0.15, 0.025]], view_q))
+    assert out.info["outcome"].tolist() == [SUCCESS, FAILURE]
+    assert out.reward.tolist() == [10.0, -1.0]
+    assert out.info["grasped"].tolist() == [0, -1]
+    # The grasped object left the scene; the other env's box lies where it was.
+    assert out.info["removed"].tolist() == [[True], [False]]
+    qpos = np.asarray(out.data.qpos)
+    assert qpos[0, 0] > 4.0 and np.allclose(qpos[1, :3], [0.05, 0.0, 0.02], atol=0.005)
+    assert np.all(np.asarray(out.info["motion_time"]) > 0)
+    # The camera is at the next view and sees the box in env 1 only.
+    seg = np.asarray(out.obs.seg)
+    assert not np.any(seg[0] == 0) and np.any(seg[1] == 0)
+
+
+def test_unreachable_grasp_is_infeasible_and_nan_resets_only_its_env(box_env, view_q):
+    from apeg_mjx.env import INFEASIBLE
+
+    state = box_env.reset(jax.random.split(jax.random.PRNGKey(1), 2))
+    qvel = state.data.qvel.at[1, 0].set(jnp.nan)
+    state = state.replace(data=state.data.replace(qvel=qvel))
+    out = box_env.step(state, _action([[1.6, 0.0, 0.025], [0.05, 0.0, 0.025]], view_q))
+    assert int(out.info["outcome"][0]) == INFEASIBLE and float(out.reward[0]) == -2.0
+    assert out.metrics["nonfinite"].tolist() == [0, 1]
+    assert bool(jnp.all(jnp.isfinite(out.data.qpos))) and bool(jnp.all(jnp.isfinite(out.data.qvel)))
+    # Env 0 keeps its box in place (an infeasible grasp is not executed); env 1 was reset.
+    qpos = np.asarray(out.data.qpos)
+    assert np.allclose(qpos[0, :3], [0.05, 0.0, 0.02], atol=0.005)
+    assert np.allclose(qpos[1, :3], [0.05, 0.0, 0.02], atol=0.005)
+    assert bool(out.done[1]) and not bool(out.done[0])
