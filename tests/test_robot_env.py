@@ -171,3 +171,27 @@ def test_unreachable_grasp_is_infeasible_and_nan_resets_only_its_env(box_env, vi
     assert np.allclose(qpos[0, :3], [0.05, 0.0, 0.02], atol=0.005)
     assert np.allclose(qpos[1, :3], [0.05, 0.0, 0.02], atol=0.005)
     assert bool(out.done[1]) and not bool(out.done[0])
+
+
+def test_scene_bank_holds_arrangements_of_one_object_set():
+    from apeg_mjx.env import scene_bank
+    from apeg_mjx.scene_gen.scene import SceneConfig, SceneGenerationError, generate_scene
+
+    names = ("banana", "mug_red", "apple_green", "block_blue", "marker_black")
+    scenes = [generate_scene(SceneConfig(seed=s, settle_seconds=0.5), object_names=names)
+              for s in (0, 1, 2)]
+    assert all(sc.object_names == names for sc in scenes)
+    assert not np.allclose(scenes[0].poses, scenes[1].poses)
+    assert len({sc.keyword for sc in scenes}) >= 2  # instructions differ too
+    world = build_world(scenes[0])
+    qpos, targets = scene_bank(world, scenes)
+    assert qpos.shape == (3, world.model.nq) and targets.shape == (3, len(names))
+    for k, sc in enumerate(scenes):
+        assert targets[k].tolist() == [i in sc.target_ids for i in range(len(names))]
+        np.testing.assert_array_equal(qpos[k, world.object_qadr[0]:world.object_qadr[0] + 7],
+                                      sc.poses[0])
+    other = generate_scene(SceneConfig(objects=5, seed=3, settle_seconds=0.5))
+    with pytest.raises(ValueError, match="new World"):
+        scene_bank(world, [other])
+    with pytest.raises(SceneGenerationError, match="names no object of the fixed set"):
+        generate_scene(SceneConfig(instruction="Give me the hammer"), object_names=names)

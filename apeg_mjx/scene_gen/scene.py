@@ -337,16 +337,29 @@ def _choose_instruction(names, catalog, cfg: SceneConfig, rng):
     return language.make_instruction(template, keyword), keyword, names
 
 
-def generate_scene(cfg: SceneConfig, catalog: Catalog | None = None) -> Scene:
-    """Sample objects and an instruction, drop and settle them, return the settled scene."""
+def generate_scene(cfg: SceneConfig, catalog: Catalog | None = None,
+                   object_names: tuple[str, ...] | None = None) -> Scene:
+    """Sample objects and an instruction, drop and settle them, return the settled scene.
+
+    ``object_names`` fixes the objects (their order too; ``cfg.objects`` is then ignored): a
+    new arrangement, keyword and targets of the same set, as the envs of one compiled MJX batch
+    need. A user instruction must then name a keyword some of them match.
+    """
     catalog = catalog or builtin_catalog()
     rng = np.random.default_rng(cfg.seed)
     all_names = [m.name for m in catalog.models]
-    replace = cfg.objects > len(all_names)
-    names = [all_names[k] for k in rng.choice(len(all_names), cfg.objects, replace=replace)]
+    if object_names is None:
+        replace = cfg.objects > len(all_names)
+        names = [all_names[k] for k in rng.choice(len(all_names), cfg.objects, replace=replace)]
+    else:
+        names = [catalog[n].name for n in object_names]  # KeyError names an unknown model
     instruction, keyword, names = _choose_instruction(names, catalog, cfg, rng)
+    if object_names is not None and tuple(names) != tuple(object_names):
+        raise SceneGenerationError(f"instruction {cfg.instruction!r} names no object of the "
+                                   f"fixed set {list(object_names)}")
     targets = tuple(i for i, n in enumerate(names) if catalog[n].matches(keyword))
-    settings = json.dumps({**dataclasses.asdict(cfg), "severe": cfg.severe}, sort_keys=True)
+    settings = json.dumps({**dataclasses.asdict(cfg), "objects": len(names), "severe": cfg.severe},
+                          sort_keys=True)
     scene = Scene(instruction, keyword, tuple(names), np.zeros((len(names), 7)), targets,
                   cfg.workspace_size, settings)
     sim = _Settler(scene, catalog)

@@ -1,0 +1,182 @@
+"""Throughput of the batched MJX grasp environment against batch size, with MuJoCo C beside it.
+
+For 20- and 30-object seed-0 scenes with the robot, per batch size B (envs in one vmap):
+- physics: ``jax.vmap(mjx.step)`` on the world model -> env-steps/s;
+- depth: ``jax.vmap(env.observe)`` (one mjx.ray per pixel) -> depth images/s;
+- grasp: ``jax.vmap(env.step)`` (IK, kinematic moves with collision checks, approach, close,
+  lift and hold in MJX, the next view's image) -> grasp attempts/s;
+each with its compile time (first call). The reference line is MuJoCo C on one CPU thread on
+the same model: ``mj_step`` steps/s, ``mj_multiRay`` images/s, and grasp attempts/s estimated as
+1 / (physics steps per grasp x mj_step time).
+
+    python experiments/bench_env.py                                  # CPU: batches 2 and 8
+    python experiments/bench_env.py --batch 256 1024 2048 --grasp-batch 256 1024   # a GPU
+
+No persistent compilation cache is used: compile times are cold.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+from apeg_mjx.assets import ur5e_robotiq as robot
+from apeg_mjx.env import EnvConfig, GraspAction, GraspEnv, scene_bank
+from apeg_mjx.ik import MinkIK, look_at
+from apeg_mjx.io_utils import atomic_write_text
+from apeg_mjx.scene_gen.scene import SceneConfig, generate_scene
+from apeg_mjx.world import RAY_GEOMGROUP, build_world, initial_qpos
+
+console = Console(width=int(os.environ.get("COLUMNS", 160)))
+
+
+def timed(fn):
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(fn())
+    return out, time.perf_counter() - t0
+
+
+def repeat_time(fn, x, reps: int):
+    """Mean seconds per call of fn(x) -> x over reps calls (already compiled)."""
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        x = fn(x)
+    jax.block_until_ready(x)
+    return (time.perf_counter() - t0) / reps, x
+
+
+def c_reference(world, view_q, steps_per_grasp: int, c_steps: int = 300) -> dict:
+    m = world.model
+    d = mujoco.MjData(m)
+    d.qpos[:] = initial_qpos(world, view_q)
+    d.ctrl[:] = 0.0
+    mujoco.mj_forward(m, d)
+    t0 = time.perf_counter()
+    for _ in range(c_steps):
+        mujoco.mj_step(m, d)
+    step_s = (time.perf_counter() - t0) / c_steps
+    from apeg_mjx.camera import pixel_rays
+
+    rays, _ = pixel_rays(world.camera)
+    d.qpos[:] = initial_qpos(world, view_q)
+    mujoco.mj_forward(m, d)
+    R, p = d.cam_xmat[world.camera_id].reshape(3, 3), d.cam_xpos[world.camera_id]
+    vec = (rays @ R.T).ravel()
+    nray = len(rays)
+    dist, gid = np.zeros(nray), np.zeros(nray, np.int32)
+    t0 = time.perf_counter()
+    for _ in range(20):
+        mujoco.mj_multiRay(m, d, p, vec, np.array(RAY_GEOMGROUP, np.uint8), 1, -1, gid, dist,
+                           None, nray, mujoco.mjMAXVAL)
+    image_s = (time.perf_counter() - t0) / 20
+    return {"c_step_s": step_s, "c_steps_per_s": 1 / step_s, "c_images_per_s": 1 / image_s,
+            "c_grasps_per_s": 1 / (steps_per_grasp * step_s)}
+
+
+def bench_world(n_objects: int, batches, grasp_batches, pairs: int, reps: int, view_q) -> list:
+    scene = generate_scene(SceneConfig(objects=n_objects, seed=0))
+    world = build_world(scene, max_geom_pairs=pairs)
+    env = GraspEnv(world, *scene_bank(world, [scene]), EnvConfig())
+    cfg = env.cfg
+    steps_per_grasp = sum(int(round(s / env.dt)) for s in (
+        cfg.approach_seconds, cfg.close_seconds, cfg.lift_seconds, cfg.hold_seconds))
+    ref = c_reference(world, view_q, steps_per_grasp)
+    from mujoco import mjx
+
+    phys = jax.jit(jax.vmap(lambda d: mjx.step(env.mx, d)))
+    obs = jax.jit(jax.vmap(env.observe))
+    reset = jax.jit(jax.vmap(env.reset))
+    grasp = jax.jit(jax.vmap(env.step))
+    # A top-down grasp on the object nearest the workspace centre, then back to the view.
+    target = int(np.argmin(np.linalg.norm(scene.poses[:, :2], axis=1)))
+    pos = scene.poses[target, :3] + np.array([0.0, 0.0, 0.01])
+    R = np.array([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]])
+    rows = []
+    for B in batches:
+        states, reset_s = timed(lambda: reset(jax.random.split(jax.random.PRNGKey(0), B)))
+        _, phys_compile = timed(lambda: phys(states.data))
+        phys_s, _ = repeat_time(phys, states.data, reps)
+        _, obs_compile = timed(lambda: obs(states.data))
+        obs_s, _ = repeat_time(lambda d: (obs(d), d)[1], states.data, reps)
+        row = {"objects": n_objects, "max_geom_pairs": pairs, "batch": B, "ngeom": world.model.ngeom,
+               "reset_first_s": reset_s, "physics_compile_s": phys_compile,
+               "env_steps_per_s": B / phys_s, "depth_compile_s": obs_compile,
+               "images_per_s": B / obs_s, "steps_per_grasp": steps_per_grasp, **ref}
+        if B in grasp_batches:
+            act = GraspAction(pos=jnp.tile(jnp.asarray(pos, jnp.float32), (B, 1)),
+                              rot=jnp.tile(jnp.asarray(R, jnp.float32), (B, 1, 1)),
+                              width=jnp.full((B,), 0.085),
+                              view_q=jnp.tile(jnp.asarray(view_q, jnp.float32), (B, 1)))
+            out, grasp_compile = timed(lambda: grasp(states, act))
+            _, grasp_s = timed(lambda: grasp(states, act))
+            outcomes = np.bincount(np.asarray(out.info["outcome"]), minlength=3)
+            row.update({"grasp_compile_s": grasp_compile, "grasps_per_s": B / grasp_s,
+                        "outcomes_success_failure_infeasible": outcomes.tolist(),
+                        "nonfinite": int(np.asarray(out.metrics["nonfinite"]).sum())})
+        console.log(row)
+        rows.append(row)
+    return rows
+
+
+def print_rows(rows) -> None:
+    t = Table(title="Batched MJX grasp env vs MuJoCo C (1 CPU thread), seed-0 scenes + robot")
+    cols = ["objects", "pairs", "batch", "phys compile s", "env-steps/s", "x C", "depth compile s",
+            "images/s", "x C", "grasp compile s", "grasps/s", "x C", "S/F/I", "C steps/s",
+            "C images/s", "C grasps/s"]
+    for c in cols:
+        t.add_column(c, justify="right")
+    for r in rows:
+        g = "grasps_per_s" in r
+        t.add_row(str(r["objects"]), str(r["max_geom_pairs"] or "none"), str(r["batch"]),
+                  f"{r['physics_compile_s']:.1f}", f"{r['env_steps_per_s']:.0f}",
+                  f"{r['env_steps_per_s'] / r['c_steps_per_s']:.2f}",
+                  f"{r['depth_compile_s']:.1f}", f"{r['images_per_s']:.0f}",
+                  f"{r['images_per_s'] / r['c_images_per_s']:.2f}",
+                  f"{r['grasp_compile_s']:.1f}" if g else "-",
+                  f"{r['grasps_per_s']:.2f}" if g else "-",
+                  f"{r['grasps_per_s'] / r['c_grasps_per_s']:.2f}" if g else "-",
+                  "/".join(map(str, r["outcomes_success_failure_infeasible"])) if g else "-",
+                  f"{r['c_steps_per_s']:.0f}", f"{r['c_images_per_s']:.0f}",
+                  f"{r['c_grasps_per_s']:.2f}")
+    console.print(t)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--objects", type=int, nargs="+", default=[20, 30])
+    p.add_argument("--batch", type=int, nargs="+", default=[2, 8])
+    p.add_argument("--grasp-batch", type=int, nargs="+", default=[2],
+                   help="batch sizes at which the full grasp step is timed too")
+    p.add_argument("--max-geom-pairs", type=int, default=64, help="MJX broadphase limit, 0 = none")
+    p.add_argument("--reps", type=int, default=5)
+    p.add_argument("--json", default=None)
+    args = p.parse_args(argv)
+    if min(args.batch) < 1 or args.reps < 1:
+        p.error("--batch and --reps must be at least 1")
+    jax.config.update("jax_enable_compilation_cache", False)
+    console.print(f"jax {jax.__version__} {jax.devices()}, mujoco {mujoco.__version__}, "
+                  f"{os.cpu_count()} CPUs, {platform.platform()}")
+    ik = MinkIK()
+    view = ik.solve(robot.CAMERA_SITE, [0, 0, 0.5], look_at([0, 0, 0.5], [0, 0, 0]), robot.HOME_Q)
+    rows = []
+    for n in args.objects:
+        rows += bench_world(n, args.batch, set(args.grasp_batch), args.max_geom_pairs, args.reps,
+                            view.q)
+        print_rows(rows)
+    if args.json:
+        atomic_write_text(args.json, json.dumps({"args": vars(args), "device": str(jax.devices()),
+                                                 "rows": rows}, indent=1, default=float))
+
+
+if __name__ == "__main__":
+    main()
