@@ -112,6 +112,8 @@ def bench_world(n_objects: int, batches, grasp_batches, pairs: int, reps: int, v
                "reset_first_s": reset_s, "physics_compile_s": phys_compile,
                "env_steps_per_s": B / phys_s, "depth_compile_s": obs_compile,
                "images_per_s": B / obs_s, "steps_per_grasp": steps_per_grasp, **ref}
+        console.log({k: row[k] for k in ("objects", "batch", "physics_compile_s",
+                                         "env_steps_per_s", "depth_compile_s", "images_per_s")})
         if B in grasp_batches:
             act = GraspAction(pos=jnp.tile(jnp.asarray(pos, jnp.float32), (B, 1)),
                               rot=jnp.tile(jnp.asarray(R, jnp.float32), (B, 1, 1)),
