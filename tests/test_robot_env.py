@@ -195,3 +195,17 @@ def test_scene_bank_holds_arrangements_of_one_object_set():
         scene_bank(world, [other])
     with pytest.raises(SceneGenerationError, match="names no object of the fixed set"):
         generate_scene(SceneConfig(instruction="Give me the hammer"), object_names=names)
+
+
+def test_whole_workspace_is_reachable_top_down(mink_ik, view_q):
+    """Top-down grasps at the corners, edge centres and centre of the 40 x 40 cm workspace."""
+    for x in (-0.2, 0.0, 0.2):
+        for y in (-0.2, 0.0, 0.2):
+            for z in (0.02, 0.15):
+                for yaw in (0.0, np.pi / 2):
+                    c, s = np.cos(yaw), np.sin(yaw)
+                    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]) @ TOP_DOWN
+                    seed = np.asarray(view_q) + np.array([0, 0, 0, 0, 0, yaw])
+                    res = mink_ik.solve(robot.PINCH_SITE, [x, y, z], R, seed,
+                                        extra_seeds=[view_q, robot.HOME_Q])
+                    assert res.ok, (x, y, z, yaw, res.pos_err, res.rot_err)
