@@ -40,6 +40,12 @@ from apeg_mjx.world import RAY_GEOMGROUP, World, initial_qpos
 SUCCESS, FAILURE, INFEASIBLE = 0, 1, 2
 OUTCOME_NAMES = ("success", "failure", "infeasible")
 GRIPPER_OPEN, GRIPPER_CLOSED = 0.0, 255.0  # 2F-85 actuator control range
+
+
+def width_to_ctrl(width):
+    """2F-85 control for an opening of ``width`` m (0..0.085), taken as linear in the control:
+    0 is fully open (85 mm), 255 fully closed. An approximation of the linkage's map."""
+    return GRIPPER_CLOSED * jnp.clip(1.0 - width / robot.FINGER_STROKE, 0.0, 1.0)
 PARK_XY = (5.0, 5.0)  # m: removed objects rest on the table plane far from everything
 
 
@@ -86,7 +92,7 @@ class GraspAction:
 
     pos: jax.Array  # (3,) m
     rot: jax.Array  # (3, 3)
-    width: jax.Array  # () m, opening before the approach (0..0.085)
+    width: jax.Array  # () m, object width across the fingers; they open 1 cm wider (<= 0.085)
     view_q: jax.Array  # (6,) arm joints of the next view, rad
 
 
@@ -219,7 +225,7 @@ class GraspEnv:
         counts = [max(int(round(sec / self.dt)), 1) for sec, _ in phases]
         seg = np.concatenate([np.full(c, k) for k, c in enumerate(counts)])
         alpha = np.concatenate([(np.arange(c) + 1) / c for c in counts])
-        grip = np.concatenate([np.full(c, g) for c, (_, g) in zip(counts, phases)])
+        grip = jnp.concatenate([jnp.full(c, g, jnp.float32) for c, (_, g) in zip(counts, phases)])
         targets = waypoints[seg] + alpha[:, None] * (waypoints[seg + 1] - waypoints[seg])
 
         def body(carry, x):
@@ -229,8 +235,7 @@ class GraspEnv:
             d = mjx.step(self.mx, d.replace(ctrl=ctrl))
             return (d, hit | self._collides(d, jnp.array(True))), None
 
-        (data, hit), _ = jax.lax.scan(body, (data, jnp.array(False)),
-                                      (targets, jnp.asarray(grip, jnp.float32)))
+        (data, hit), _ = jax.lax.scan(body, (data, jnp.array(False)), (targets, grip))
         return data, hit
 
     def motion_time(self, *qs) -> jax.Array:
@@ -252,12 +257,15 @@ class GraspEnv:
             q_now, jnp.stack([pre, action.pos, lift]), action.rot)
         q_pre, q_grasp, q_lift = qs[0], qs[1], qs[2]
         reachable = jnp.all(oks)
-        # Open the gripper (instantly: it opens while the arm travels), move, approach, close, lift.
+        # Open to the grasp width plus 1 cm (the fingers open while the arm travels), move,
+        # approach, close, lift, hold.
         z0 = data.qpos[self.object_qadr + 2]
         d, hit_move = self._kinematic_move(data, q_now, q_pre)
+        opening = width_to_ctrl(action.width + 0.01)
+        d = d.replace(ctrl=d.ctrl.at[self.finger_act].set(opening))
         d, hit_sim = self._simulate(
             d, jnp.stack([q_pre, q_grasp, q_grasp, q_lift, q_lift]),
-            [(cfg.approach_seconds, GRIPPER_OPEN), (cfg.close_seconds, GRIPPER_CLOSED),
+            [(cfg.approach_seconds, opening), (cfg.close_seconds, GRIPPER_CLOSED),
              (cfg.lift_seconds, GRIPPER_CLOSED), (cfg.hold_seconds, GRIPPER_CLOSED)])
         rise = d.qpos[self.object_qadr + 2] - z0
         rise = jnp.where(state.info["removed"], -jnp.inf, rise)
@@ -292,8 +300,12 @@ class GraspEnv:
                 "outcome": outcome.astype(jnp.int32),
                 "grasped": jnp.where(success, grasped, -1).astype(jnp.int32),
                 "motion_time": motion}
-        reward = jnp.where(target_hit, 10.0, jnp.where(outcome == INFEASIBLE, -2.0, -1.0))
-        new = State(d, self.observe(d, obs_rng), reward, target_hit, dict(state.metrics), info)
+        # The paper's grasp reward (eq. 11): +10 a successful grasp, -1 a failed one, -2 an
+        # infeasible motion. The task is done when a target was grasped.
+        reward = jnp.where(success, 10.0, jnp.where(outcome == INFEASIBLE, -2.0, -1.0))
+        metrics = {**state.metrics, "success": success.astype(jnp.float32),
+                   "target_success": target_hit.astype(jnp.float32)}
+        new = State(d, self.observe(d, obs_rng), reward, target_hit, metrics, info)
         return self._reset_if_nonfinite(new, state)
 
     def _reset_if_nonfinite(self, new: State, old: State) -> State:
