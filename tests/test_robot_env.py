@@ -65,7 +65,7 @@ def test_depth_and_segmentation_match_mujoco_c(moderate_scene, view_q):
         assert abs(depth[k] - ref) < 0.002
         assert seg[k] == (world.geom_object[gid[0]] if dist >= 0 else -1)
     assert len(np.unique(seg[seg >= 0])) >= 5  # the camera sees the pile
-    # Intrinsics: the optical-axis pixel of a downward camera at 0.5 m reads the table depth.
+    # Intrinsics: D435 depth's 58 degree vertical field of view over 64 pixels.
     f = world.camera.focal_px
     assert np.isclose(f, 32 / np.tan(np.radians(29.0)))
 
