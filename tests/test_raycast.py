@@ -145,3 +145,43 @@ def test_semantics_break_an_occlusion_tie_toward_the_relevant_object():
     occ_gain, os_gain = np.asarray(occ_gain), np.asarray(os_gain)
     assert abs(occ_gain[0] - occ_gain[1]) < 0.1 * occ_gain.max()  # geometry alone: a tie
     assert int(best) == 0 and os_gain[0] > 3 * os_gain[1]
+
+
+def test_metadata_grounder_is_graded(catalog):
+    from apeg_mjx.grounding import BASE_SCORE, MetadataGrounder
+
+    g = MetadataGrounder(catalog)
+    s = dict(zip(["pear", "banana", "mug_red", "hammer"],
+                 g.scores("fruit", ["pear", "banana", "mug_red", "hammer"])))
+    assert s["pear"] == s["banana"] == 1.0
+    assert BASE_SCORE <= s["mug_red"] < 1.0 and BASE_SCORE <= s["hammer"] < 1.0
+    s2 = g.scores("apple", ["pear", "hammer"])
+    assert s2[0] > s2[1] > 0.0  # another fruit ranks above a tool for "apple"
+
+
+def test_perception_step_on_a_rendered_observation():
+    """depth -> points round trip, heatmap, target region and v* from the pipeline."""
+    from apeg_mjx.perception import perception_step, target
+
+    eye = np.array([0.0, 0.0, 0.5])
+    boxes = [((0.0, -0.1, 0.04), (0.04, 0.04, 0.04)), ((0.0, 0.1, 0.04), (0.04, 0.04, 0.04))]
+    res, fovy = 48, 58.0
+    pts, ok, R = _observe(boxes, eye, (0, 0, 0), res=res, fovy=fovy)
+    depth = ((pts - eye) @ R)[:, 2] * -1.0  # z-depth along the optical axis
+    depth = np.where(ok, depth, 0.0).reshape(res, res)
+    seg = np.where(pts[:, 2] > 0.005, np.where(pts[:, 1] < 0, 0, 1), -1).reshape(res, res)
+    f = 0.5 * res / np.tan(np.radians(fovy) / 2)
+    K = np.array([[f, 0, res / 2], [0, f, res / 2], [0, 0, 1.0]])
+    scores = np.array([0.9, 0.2], np.float32)
+    views = np.array([[0.0, -0.35, 0.2], [0.0, 0.35, 0.2]])
+    mats = np.stack([look_at(p, (0, 0, 0.02)) for p in views])
+    best, gains, vol = jax.jit(lambda *a: perception_step(*a, GRID))(
+        jax.random.PRNGKey(0), jnp.asarray(depth, jnp.float32), jnp.asarray(seg), jnp.asarray(K),
+        jnp.asarray(eye, jnp.float32), jnp.asarray(R, jnp.float32), jnp.asarray(scores),
+        jnp.asarray(views, jnp.float32), jnp.asarray(mats, jnp.float32),
+        jnp.asarray(raycast.view_rays(12, 58.0)))
+    back = np.asarray(vol["points"])[ok]
+    np.testing.assert_allclose(back, pts[ok], atol=1e-4)  # depth -> world points inverts the camera
+    assert int(best) == 0
+    obj, mask = target(vol, jnp.asarray(seg), jnp.asarray(scores), 2)
+    assert int(obj) == 0 and np.all(np.asarray(vol["points"])[np.asarray(mask)][:, 1] < 0)
