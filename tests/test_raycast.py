@@ -185,3 +185,28 @@ def test_perception_step_on_a_rendered_observation():
     assert int(best) == 0
     obj, mask = target(vol, jnp.asarray(seg), jnp.asarray(scores), 2)
     assert int(obj) == 0 and np.all(np.asarray(vol["points"])[np.asarray(mask)][:, 1] < 0)
+
+
+def test_next_best_view_modes():
+    from apeg_mjx.perception import next_best_view
+
+    eye = np.array([-0.35, 0.0, 0.2])
+    pts, ok, _ = _observe([((0.0, 0.0, 0.1), (0.01, 0.15, 0.1))], eye, (0, 0, 0.05), res=32)
+    scores = np.full(len(pts), 0.5)
+    labels, v_occ, v_sem, _ = _volumes(pts, ok, scores, eye)
+    vol = {"labels": jnp.asarray(labels), "v_occ": jnp.asarray(v_occ),
+           "v_os": jnp.asarray(v_occ * v_sem)}
+    views = np.array([[-0.35, 0.0, 0.2], [0.35, 0.0, 0.2], [0.0, 0.38, 0.15]])
+    mats = np.stack([look_at(p, (0, 0, 0.05)) for p in views])
+    args = (jnp.asarray(views, jnp.float32), jnp.asarray(mats, jnp.float32),
+            raycast.view_rays(12, 58.0), GRID)
+    b_joint, g_joint = next_best_view(jax.random.PRNGKey(0), vol, *args, mode="joint")
+    b_occ, g_occ = next_best_view(jax.random.PRNGKey(0), vol, *args, mode="occlusion")
+    assert int(b_joint) == int(b_occ) == 1
+    # With a uniform relevance of 0.5 the joint gain is half the occlusion gain.
+    np.testing.assert_allclose(np.asarray(g_joint), 0.5 * np.asarray(g_occ), rtol=1e-5)
+    picks = {int(next_best_view(jax.random.PRNGKey(k), vol, *args, mode="random")[0])
+             for k in range(20)}
+    assert picks == {0, 1, 2}
+    with pytest.raises(ValueError, match="mode='best'"):
+        next_best_view(jax.random.PRNGKey(0), vol, *args, mode="best")
