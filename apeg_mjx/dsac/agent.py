@@ -1,0 +1,125 @@
+"""The discrete-SAC agent over grasp candidates: parameters, one jittable update, acting.
+
+Observations are dicts of batched arrays with the keys of ``networks.GraspNet``'s inputs:
+``cloud`` (B, N, 3), ``cloud_mask`` (B, N), ``grasp_pts`` (B, K, P, 3), ``grasp_feat``
+(B, K, F), ``mask`` (B, K). ``grasp_feat[..., -1]`` is the generator's confidence score, used by
+the epsilon-greedy warm-up.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from apeg_mjx.config import check_range, field
+from apeg_mjx.dsac import losses
+from apeg_mjx.dsac.networks import GraspNet, TwinQ
+
+OBS_KEYS = ("cloud", "cloud_mask", "grasp_pts", "grasp_feat", "mask")
+
+
+@dataclasses.dataclass(frozen=True)
+class DSACConfig:
+    gamma: float = field(0.9, "discount per grasp-observe cycle")
+    learning_rate: float = field(3e-4, "Adam step size (actor, critics, temperature)")
+    tau: float = field(0.005, "Polyak rate of the target critics")
+    init_alpha: float = field(0.1, "initial temperature")
+
+    def __post_init__(self):
+        check_range("DSACConfig.gamma", self.gamma, 0.0, 1.0)
+        check_range("DSACConfig.learning_rate", self.learning_rate, 1e-6, 1.0)
+        check_range("DSACConfig.tau", self.tau, 0.0, 1.0)
+        check_range("DSACConfig.init_alpha", self.init_alpha, 1e-4, 10.0)
+
+
+@struct.dataclass
+class AgentState:
+    actor: dict
+    critic: dict
+    target_critic: dict
+    log_alpha: jax.Array
+    actor_opt: optax.OptState
+    critic_opt: optax.OptState
+    alpha_opt: optax.OptState
+    step: jax.Array
+
+
+def _inputs(obs):
+    return tuple(obs[k] for k in OBS_KEYS)
+
+
+class DSAC:
+    """Networks, optimisers and the update of discrete SAC (formulas in ``losses``)."""
+
+    def __init__(self, cfg: DSACConfig = DSACConfig()):
+        self.cfg = cfg
+        self.actor_net, self.critic_net = GraspNet(), TwinQ()
+        self.opt = optax.adam(cfg.learning_rate)
+
+    def logits(self, params, obs):
+        return jax.vmap(lambda *x: self.actor_net.apply(params, *x))(*_inputs(obs))
+
+    def q(self, params, obs):
+        return jax.vmap(lambda *x: self.critic_net.apply(params, *x))(*_inputs(obs))
+
+    def init(self, rng, obs) -> AgentState:
+        """Parameters from one unbatched example observation."""
+        ra, rc = jax.random.split(rng)
+        example = _inputs(obs)
+        actor = self.actor_net.init(ra, *example)
+        critic = self.critic_net.init(rc, *example)
+        log_alpha = jnp.log(jnp.asarray(self.cfg.init_alpha, jnp.float32))
+        return AgentState(actor, critic, critic, log_alpha, self.opt.init(actor),
+                          self.opt.init(critic), self.opt.init(log_alpha), jnp.zeros((), jnp.int32))
+
+    def update(self, st: AgentState, batch) -> tuple[AgentState, dict]:
+        """One gradient step of critics, actor and temperature, then Polyak targets."""
+        cfg, alpha = self.cfg, jnp.exp(st.log_alpha)
+        obs, nxt = batch["obs"], batch["next_obs"]
+        next_logits = self.logits(st.actor, nxt)
+        tq1, tq2 = self.q(st.target_critic, nxt)
+        v_next = losses.soft_value(next_logits, tq1, tq2, nxt["mask"], alpha)
+
+        def critic_fn(p):
+            q1, q2 = self.q(p, obs)
+            return losses.critic_loss(q1, q2, batch["action"], batch["reward"], batch["done"],
+                                      v_next, cfg.gamma)
+
+        c_loss, c_grad = jax.value_and_grad(critic_fn)(st.critic)
+        upd, critic_opt = self.opt.update(c_grad, st.critic_opt, st.critic)
+        critic = optax.apply_updates(st.critic, upd)
+        q1, q2 = self.q(critic, obs)
+
+        def actor_fn(p):
+            return losses.actor_loss(self.logits(p, obs), q1, q2, obs["mask"], alpha)
+
+        a_loss, a_grad = jax.value_and_grad(actor_fn)(st.actor)
+        upd, actor_opt = self.opt.update(a_grad, st.actor_opt, st.actor)
+        actor = optax.apply_updates(st.actor, upd)
+        logits = self.logits(actor, obs)
+        t_loss, t_grad = jax.value_and_grad(losses.temperature_loss)(st.log_alpha, logits,
+                                                                     obs["mask"])
+        upd, alpha_opt = self.opt.update(t_grad, st.alpha_opt, st.log_alpha)
+        log_alpha = optax.apply_updates(st.log_alpha, upd)
+        target = optax.incremental_update(critic, st.target_critic, cfg.tau)
+        info = {"critic_loss": c_loss, "actor_loss": a_loss, "alpha_loss": t_loss,
+                "alpha": jnp.exp(log_alpha),
+                "entropy": jnp.mean(losses.entropy(logits, obs["mask"]))}
+        return AgentState(actor, critic, target, log_alpha, actor_opt, critic_opt, alpha_opt,
+                          st.step + 1), info
+
+    def act(self, st: AgentState, obs, rng, epsilon=0.0, greedy: bool = False):
+        """Actions (B,): with probability epsilon the most confident candidate (warm-up),
+        otherwise a sample from the policy (its argmax if ``greedy``). Masked never chosen."""
+        logits = self.logits(st.actor, obs)
+        logp = losses.masked_log_softmax(logits, obs["mask"])
+        r1, r2 = jax.random.split(rng)
+        policy = jnp.argmax(logp, -1) if greedy else jax.random.categorical(r1, logp, axis=-1)
+        confidence = jnp.where(obs["mask"], obs["grasp_feat"][..., -1], -jnp.inf)
+        guided = jnp.argmax(confidence, -1)
+        explore = jax.random.uniform(r2, policy.shape) < epsilon
+        return jnp.where(explore, guided, policy)

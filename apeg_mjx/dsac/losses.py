@@ -1,0 +1,68 @@
+"""Discrete SAC (Christodoulou 2019) over K grasp candidates, every expectation an exact sum.
+
+Shapes: a batch of B states, K candidate grasps each; ``mask`` (B, K) is True for real
+candidates (K may vary per state), and every sum over actions runs over real ones only.
+
+- V(s') = sum_a pi(a|s') [min(Q1', Q2')(s', a) - alpha log pi(a|s')]   (target critics)
+- critic: sum_i mean_B (Q_i(s, a) - (r + gamma (1 - done) V(s')))^2
+- actor: mean_B sum_a pi(a|s) [alpha log pi(a|s) - min(Q1, Q2)(s, a)]
+- temperature: mean_B sum_a pi(a|s) [-log_alpha (log pi(a|s) + H_target)], gradient on log_alpha
+  (the usual parametrisation of alpha = exp(log_alpha)); H_target = -0.98 log(1 / K).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+TARGET_ENTROPY_SCALE = 0.98
+
+
+def target_entropy(num_actions) -> jax.Array:
+    """-0.98 log(1/K) = 0.98 log K: the paper's target entropy for K candidates."""
+    return -TARGET_ENTROPY_SCALE * jnp.log(1.0 / jnp.asarray(num_actions, jnp.float32))
+
+
+def masked_log_softmax(logits, mask):
+    """log pi over the real candidates; masked ones get probability exactly 0 (log = -inf)."""
+    logits = jnp.where(mask, logits, -jnp.inf)
+    return jax.nn.log_softmax(logits, axis=-1)
+
+
+def _probs_and_logs(logits, mask):
+    logp = masked_log_softmax(logits, mask)
+    p = jnp.where(mask, jnp.exp(logp), 0.0)
+    return p, jnp.where(mask, logp, 0.0)  # 0 * log 0 terms are 0, never NaN
+
+
+def soft_value(target_logits, q1_target, q2_target, mask, alpha):
+    """V(s') (B,) from the policy and the target critics at the next states."""
+    p, logp = _probs_and_logs(target_logits, mask)
+    q = jnp.where(mask, jnp.minimum(q1_target, q2_target), 0.0)
+    return jnp.sum(p * (q - alpha * logp), axis=-1)
+
+
+def critic_loss(q1, q2, action, reward, done, next_value, gamma):
+    """Sum over the twin critics of the mean squared TD error at the taken actions."""
+    y = jax.lax.stop_gradient(reward + gamma * (1.0 - done) * next_value)
+    q1a = jnp.take_along_axis(q1, action[:, None], axis=-1)[:, 0]
+    q2a = jnp.take_along_axis(q2, action[:, None], axis=-1)[:, 0]
+    return jnp.mean((q1a - y) ** 2) + jnp.mean((q2a - y) ** 2)
+
+
+def actor_loss(logits, q1, q2, mask, alpha):
+    p, logp = _probs_and_logs(logits, mask)
+    q = jax.lax.stop_gradient(jnp.where(mask, jnp.minimum(q1, q2), 0.0))
+    return jnp.mean(jnp.sum(p * (alpha * logp - q), axis=-1))
+
+
+def temperature_loss(log_alpha, logits, mask):
+    """Loss on log_alpha; H_target from each state's own number of real candidates."""
+    p, logp = _probs_and_logs(jax.lax.stop_gradient(logits), mask)
+    h_target = target_entropy(jnp.sum(mask, axis=-1))
+    return jnp.mean(jnp.sum(p * (-log_alpha * (logp + h_target[:, None])), axis=-1))
+
+
+def entropy(logits, mask):
+    p, logp = _probs_and_logs(logits, mask)
+    return -jnp.sum(p * logp, axis=-1)

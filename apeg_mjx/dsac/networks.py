@@ -1,0 +1,113 @@
+"""Grasp-wise networks (paper Sec. IV-D), flax.linen.
+
+Inputs per state (shapes without the batch axis):
+- ``cloud`` (N, 3): the target region's local point cloud, world metres, centred by the caller
+  (subtract the region centre); ``cloud_mask`` (N,) real points.
+- ``grasp_pts`` (K, P, 3): each grasp as P points ("grasp as points", GAP-RL), in the same
+  centred frame; ``grasp_feat`` (K, F): per-grasp scalars (width, confidence); ``mask`` (K,).
+
+Encoders: PointNet (shared per-point MLP, max pool) over each grasp's points; DGCNN (two
+EdgeConv layers on k nearest neighbours) over the cloud for local features and a max-pooled
+global feature. Token k = [PointNet(grasp k), global cloud feature, local feature of the cloud
+point nearest grasp k's centre, grasp_feat k] -> Dense -> transformer encoder (masked self-
+attention) -> ``head`` outputs per token: 1 policy logit, or 1 Q value (the twin critics are two
+independent networks, ``TwinQ``).
+"""
+
+from __future__ import annotations
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+GRASP_SIGMA = 0.0425 / 3  # m, GAP-RL's Gaussian spread of the grasp points
+GRASP_POINTS = 20
+
+
+def canonical_grasp_points(num: int = GRASP_POINTS, seed: int = 0) -> np.ndarray:
+    """(P, 3) fixed offsets ~ N(0, sigma^2), in the gripper frame (x, closing y, approach z)."""
+    return np.random.default_rng(seed).normal(scale=GRASP_SIGMA, size=(num, 3)).astype(np.float32)
+
+
+def grasp_as_points(pos, rot, width, canonical):
+    """(K, P, 3): the canonical points stretched along the closing axis by the grasp width
+    (relative to the full 85 mm stroke) and moved by each grasp pose (pos (K, 3), rot (K, 3, 3))."""
+    stretch = jnp.stack([jnp.ones_like(width), 0.5 + width / 0.085, jnp.ones_like(width)], -1)
+    local = canonical[None] * stretch[:, None, :]
+    return jnp.einsum("kij,kpj->kpi", rot, local) + pos[:, None, :]
+
+
+class PointNet(nn.Module):
+    features: tuple[int, ...] = (64, 128)
+
+    @nn.compact
+    def __call__(self, pts):  # (..., P, 3) -> (..., F)
+        x = pts
+        for f in self.features:
+            x = nn.relu(nn.Dense(f)(x))
+        return jnp.max(x, axis=-2)
+
+
+class EdgeConv(nn.Module):
+    features: int
+    k: int
+
+    @nn.compact
+    def __call__(self, x, pos, mask):  # x (N, C), pos (N, 3), mask (N,)
+        d2 = jnp.sum((pos[:, None] - pos[None]) ** 2, -1)
+        d2 = jnp.where(mask[None, :], d2, jnp.inf)
+        _, nbr = jax.lax.top_k(-d2, self.k)  # (N, k) nearest real points
+        xi = jnp.broadcast_to(x[:, None, :], (x.shape[0], self.k, x.shape[1]))
+        xj = x[nbr]
+        e = nn.relu(nn.Dense(self.features)(jnp.concatenate([xi, xj - xi], -1)))
+        return jnp.max(e, axis=1)
+
+
+class DGCNN(nn.Module):
+    k: int = 8
+    features: tuple[int, ...] = (64, 64)
+
+    @nn.compact
+    def __call__(self, cloud, mask):  # -> local (N, F), global (F,)
+        x = cloud
+        for f in self.features:
+            x = EdgeConv(f, self.k)(x, cloud, mask)
+        glob = jnp.max(jnp.where(mask[:, None], x, -jnp.inf), axis=0)
+        glob = jnp.where(jnp.any(mask), glob, 0.0)
+        return x, glob
+
+
+class GraspNet(nn.Module):
+    """Per-grasp outputs (K,) for one state: policy logits or Q values (masked tokens are
+    still computed; losses and sampling mask them)."""
+
+    width: int = 128
+    layers: int = 2
+    heads: int = 4
+
+    @nn.compact
+    def __call__(self, cloud, cloud_mask, grasp_pts, grasp_feat, mask):
+        local, glob = DGCNN()(cloud, cloud_mask)
+        g = PointNet()(grasp_pts)  # (K, F)
+        centres = jnp.mean(grasp_pts, axis=1)
+        d2 = jnp.sum((centres[:, None] - cloud[None]) ** 2, -1)
+        nearest = jnp.argmin(jnp.where(cloud_mask[None], d2, jnp.inf), axis=1)
+        tok = jnp.concatenate([g, jnp.broadcast_to(glob, (g.shape[0], glob.shape[0])),
+                               local[nearest], grasp_feat], -1)
+        x = nn.Dense(self.width)(tok)
+        attn_mask = nn.make_attention_mask(mask, mask)
+        for _ in range(self.layers):
+            y = nn.LayerNorm()(x)
+            x = x + nn.MultiHeadDotProductAttention(num_heads=self.heads)(y, y, mask=attn_mask)
+            y = nn.LayerNorm()(x)
+            x = x + nn.Dense(self.width)(nn.relu(nn.Dense(2 * self.width)(y)))
+        return nn.Dense(1)(nn.relu(nn.Dense(self.width)(x)))[:, 0]
+
+
+class TwinQ(nn.Module):
+    """Two independent Q networks: (q1, q2), each (K,)."""
+
+    @nn.compact
+    def __call__(self, *inputs):
+        return GraspNet(name="q1")(*inputs), GraspNet(name="q2")(*inputs)

@@ -1,0 +1,111 @@
+"""Discrete SAC: losses against numpy, masking, target entropy, and a synthetic bandit."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from apeg_mjx.dsac import losses
+
+
+def _np_log_softmax(x, m):
+    x = np.where(m, x, -np.inf)
+    z = x - x[m].max()
+    return z - np.log(np.exp(z[m]).sum())
+
+
+def test_losses_match_numpy_reference():
+    rng = np.random.default_rng(0)
+    B, K, alpha, gamma = 5, 7, 0.3, 0.9
+    mask = rng.random((B, K)) < 0.8
+    mask[:, 0] = True
+    logits, nlogits, q1, q2, tq1, tq2 = (rng.normal(size=(B, K)) for _ in range(6))
+    action = np.array([0, 0, 0, 0, 0])
+    reward, done = rng.normal(size=B), (rng.random(B) < 0.3).astype(float)
+    v, c, a, t = [], 0.0, [], []
+    for b in range(B):
+        m = mask[b]
+        lp_n = _np_log_softmax(nlogits[b], m)
+        v.append(sum(np.exp(lp_n[k]) * (min(tq1[b, k], tq2[b, k]) - alpha * lp_n[k])
+                     for k in range(K) if m[k]))
+        lp = _np_log_softmax(logits[b], m)
+        a.append(sum(np.exp(lp[k]) * (alpha * lp[k] - min(q1[b, k], q2[b, k]))
+                     for k in range(K) if m[k]))
+        h = -0.98 * np.log(1.0 / m.sum())
+        t.append(sum(np.exp(lp[k]) * (-np.log(alpha) * (lp[k] + h)) for k in range(K) if m[k]))
+    v = np.array(v)
+    y = reward + gamma * (1 - done) * v
+    c = np.mean((q1[:, 0] - y) ** 2) + np.mean((q2[:, 0] - y) ** 2)
+    j = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    jm = jnp.asarray(mask)
+    ours_v = losses.soft_value(j(nlogits), j(tq1), j(tq2), jm, alpha)
+    np.testing.assert_allclose(ours_v, v, rtol=1e-5)
+    np.testing.assert_allclose(losses.critic_loss(j(q1), j(q2), jnp.asarray(action), j(reward),
+                                                  j(done), ours_v, gamma), c, rtol=1e-5)
+    np.testing.assert_allclose(losses.actor_loss(j(logits), j(q1), j(q2), jm, alpha),
+                               np.mean(a), rtol=1e-5)
+    np.testing.assert_allclose(losses.temperature_loss(jnp.log(alpha), j(logits), jm),
+                               np.mean(t), rtol=1e-5)
+
+
+def test_masked_action_gets_no_probability():
+    logits = jnp.array([[5.0, 50.0, 1.0, -2.0]])
+    mask = jnp.array([[True, False, True, False]])
+    p = jnp.exp(losses.masked_log_softmax(logits, mask))
+    assert float(p[0, 1]) == 0.0 and float(p[0, 3]) == 0.0
+    np.testing.assert_allclose(float(p.sum()), 1.0, rtol=1e-6)
+    assert np.isfinite(float(losses.entropy(logits, mask)[0]))
+
+
+def test_target_entropy_value():
+    np.testing.assert_allclose(float(losses.target_entropy(40)), 0.98 * np.log(40), rtol=1e-6)
+    np.testing.assert_allclose(float(losses.target_entropy(1)), 0.0, atol=1e-7)
+
+
+def _bandit_batch(rng, B, K, canonical):
+    """States of K grasps on a line; grasp k succeeds with probability rising with its x."""
+    from apeg_mjx.dsac.networks import grasp_as_points
+
+    r1, r2 = jax.random.split(rng)
+    x = jax.random.uniform(r1, (B, K), minval=-0.05, maxval=0.05)
+    pos = jnp.stack([x, jnp.zeros_like(x), jnp.zeros_like(x)], -1)
+    rot = jnp.broadcast_to(jnp.eye(3), (B, K, 3, 3))
+    width = jnp.full((B, K), 0.04)
+    pts = jax.vmap(lambda p, r, w: grasp_as_points(p, r, w, canonical))(pos, rot, width)
+    cloud = jax.random.normal(r2, (B, 32, 3)) * 0.03
+    obs = {"cloud": cloud, "cloud_mask": jnp.ones((B, 32), bool), "grasp_pts": pts,
+           "grasp_feat": jnp.stack([width, jnp.full((B, K), 0.5)], -1),
+           "mask": jnp.ones((B, K), bool)}
+    return obs, jnp.clip(0.5 + 9.0 * x, 0.02, 0.98)
+
+
+def test_policy_learns_the_best_candidate_of_a_bandit():
+    from apeg_mjx.dsac.agent import DSAC, DSACConfig
+    from apeg_mjx.dsac.networks import canonical_grasp_points
+
+    B, K = 64, 6
+    canonical = jnp.asarray(canonical_grasp_points())
+    agent = DSAC(DSACConfig(gamma=0.0, learning_rate=1e-3))
+    rng = jax.random.PRNGKey(0)
+    obs, _ = _bandit_batch(rng, 1, K, canonical)
+    st = agent.init(rng, jax.tree_util.tree_map(lambda x: x[0], obs))
+
+    @jax.jit
+    def train_step(st, rng):
+        r1, r2, r3 = jax.random.split(rng, 3)
+        obs, p = _bandit_batch(r1, B, K, canonical)
+        a = agent.act(st, obs, r2)
+        success = jax.random.uniform(r3, (B,)) < p[jnp.arange(B), a]
+        batch = {"obs": obs, "next_obs": obs, "action": a,
+                 "reward": jnp.where(success, 10.0, -1.0), "done": jnp.ones(B)}
+        return agent.update(st, batch)
+
+    for k in range(300):
+        st, info = train_step(st, jax.random.fold_in(rng, k))
+    assert np.isfinite(float(info["critic_loss"]))
+    test_obs, p = _bandit_batch(jax.random.PRNGKey(99), 256, K, canonical)
+    a = agent.act(st, test_obs, jax.random.PRNGKey(1), greedy=True)
+    best = jnp.argmax(p, -1)
+    hit = float(jnp.mean(a == best))
+    mean_p = float(jnp.mean(p[jnp.arange(256), a]))
+    assert hit > 0.6, (hit, mean_p)  # chance is 1/6
+    assert mean_p > float(jnp.mean(p)) + 0.2
