@@ -1,0 +1,168 @@
+"""Grasp candidates from a target region's local point cloud (standing in for the closed LoG).
+
+Jittable for one region (vmap it over envs). World frame, metres. A grasp is the pinch-point
+pose of the 2F-85 (rotation columns: x, closing direction y, approach z) and an opening width,
+the paper's g = (x, y, z, theta, gamma, beta, w) as (pos, rot, width).
+
+1. Farthest point sampling picks ``num_seeds`` seeds on the region's points.
+2. Each seed's surface normal is the smallest principal axis of its ``k`` nearest neighbours,
+   turned toward the camera.
+3. Per seed, two approach directions (against the normal, and straight down) times ``num_yaw``
+   rotations of the closing axis about the approach give the candidates; the pinch point sits
+   ``grasp_depth`` below the seed along the approach.
+4. Width: the extent along the closing axis of the region's points between the fingers (the
+   finger slab), plus a margin; wider than the 85 mm stroke is invalid.
+5. Collision: no observed point (of the whole scene) may lie inside either finger or the palm
+   (boxes of the 2F-85's size around the open fingers); colliding candidates are invalid.
+6. Confidence in [0, 1]: antipodal quality (points at both jaws, the seed normal across the
+   closing axis), centrality (the fingers' centre near the region's centroid: no corner cuts),
+   approach (how vertical: top-down grasps are the reliable ones in clutter) and clearance
+   (room around the fingers), weighted 0.3 / 0.3 / 0.25 / 0.15.
+
+An empty or tiny region (fewer than ``min_points`` points) yields no valid candidate: all-false
+mask, finite arrays, never an error.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from apeg_mjx.assets.ur5e_robotiq import FINGER_STROKE
+from apeg_mjx.config import check_range, field
+
+FINGER_WIDTH = 0.022  # m, pad extent along the gripper x axis
+FINGER_THICKNESS = 0.008  # m, along the closing axis
+FINGER_LENGTH = 0.045  # m, along the approach, from the pinch point up
+PALM_HALF = (0.045, 0.06, 0.03)  # m, palm box half sizes (x, y, z) above the fingers
+W_ANTIPODAL, W_CENTRAL, W_APPROACH, W_CLEARANCE = 0.3, 0.3, 0.25, 0.15  # confidence weights
+
+
+@dataclasses.dataclass(frozen=True)
+class GraspConfig:
+    num_seeds: int = field(16, "farthest-point seeds on the region")
+    num_yaw: int = field(4, "closing-axis rotations about each approach")
+    k: int = field(16, "neighbours for the normals")
+    grasp_depth: float = field(0.015, "pinch point below the seed along the approach, m")
+    width_margin: float = field(0.01, "added to the measured width, m")
+    min_points: int = field(10, "regions with fewer points give no candidates")
+
+    def __post_init__(self):
+        check_range("GraspConfig.num_seeds", self.num_seeds, 1, 512)
+        check_range("GraspConfig.num_yaw", self.num_yaw, 1, 32)
+        check_range("GraspConfig.k", self.k, 3, 128)
+        check_range("GraspConfig.grasp_depth", self.grasp_depth, 0.0, 0.05)
+
+    @property
+    def num_candidates(self) -> int:
+        return 2 * self.num_seeds * self.num_yaw
+
+
+def farthest_point_sampling(points, mask, num: int):
+    """Indices (num,) of farthest-point seeds among masked points (repeats if too few)."""
+    first = jnp.argmax(mask)
+    d = jnp.where(mask, jnp.sum((points - points[first]) ** 2, -1), -1.0)
+
+    def body(carry, _):
+        d, last = carry
+        nxt = jnp.argmax(d)
+        d = jnp.where(mask, jnp.minimum(d, jnp.sum((points - points[nxt]) ** 2, -1)), -1.0)
+        return (d, nxt), nxt
+
+    _, rest = jax.lax.scan(body, (d, first), None, length=num - 1)
+    return jnp.concatenate([first[None], rest])
+
+
+def estimate_normals(points, mask, seeds, cam_pos, k: int):
+    """Unit normals (S, 3) at the seed points, facing the camera."""
+    d2 = jnp.sum((points[seeds][:, None] - points[None]) ** 2, -1)
+    d2 = jnp.where(mask[None], d2, jnp.inf)
+    _, nbr = jax.lax.top_k(-d2, k)
+    nb = points[nbr]
+    centred = nb - nb.mean(1, keepdims=True)
+    cov = jnp.einsum("ski,skj->sij", centred, centred)
+    _, vecs = jnp.linalg.eigh(cov)
+    n = vecs[..., 0]
+    toward = jnp.sum(n * (cam_pos - points[seeds]), -1) < 0
+    return jnp.where(toward[:, None], -n, n)
+
+
+def _frames(approach, yaw):
+    """Rotation (3, 3) with z = approach and the closing axis y turned by ``yaw`` about it."""
+    ref = jnp.where(jnp.abs(approach[0]) < 0.9, jnp.array([1.0, 0, 0]), jnp.array([0, 1.0, 0]))
+    y0 = jnp.cross(approach, ref)
+    y0 = y0 / jnp.linalg.norm(y0)
+    x0 = jnp.cross(y0, approach)
+    y = jnp.cos(yaw) * y0 + jnp.sin(yaw) * x0
+    x = jnp.cross(y, approach)
+    return jnp.stack([x, y, approach], axis=1)
+
+
+def _in_box(local, centre, half):
+    return jnp.all(jnp.abs(local - centre) <= half, axis=-1)
+
+
+def generate_grasps(region_pts, region_mask, scene_pts, scene_mask, cam_pos,
+                    cfg: GraspConfig = GraspConfig()):
+    """Candidates of one region: pos (K, 3), rot (K, 3, 3), width (K,), score (K,), mask (K,)."""
+    enough = jnp.sum(region_mask) >= cfg.min_points
+    seeds = farthest_point_sampling(region_pts, region_mask, cfg.num_seeds)
+    normals = estimate_normals(region_pts, region_mask, seeds, cam_pos, cfg.k)
+    down = jnp.broadcast_to(jnp.array([0.0, 0.0, -1.0]), normals.shape)
+    approaches = jnp.concatenate([-normals, down])  # (2S, 3)
+    seed_pts = jnp.concatenate([region_pts[seeds], region_pts[seeds]])
+    seed_n = jnp.concatenate([normals, normals])
+    yaws = jnp.arange(cfg.num_yaw) * (jnp.pi / cfg.num_yaw)
+    rot = jax.vmap(lambda a: jax.vmap(lambda y: _frames(a, y))(yaws))(approaches)
+    rot = rot.reshape(-1, 3, 3)
+    base = jnp.repeat(seed_pts, cfg.num_yaw, axis=0)
+    n_at = jnp.repeat(seed_n, cfg.num_yaw, axis=0)
+    pos = base + cfg.grasp_depth * rot[:, :, 2]
+
+    def evaluate(p, R, n_seed):
+        local = (region_pts - p) @ R  # region points in the grasp frame
+        between = region_mask & (jnp.abs(local[:, 0]) <= FINGER_WIDTH / 2) & \
+            (local[:, 2] >= -FINGER_LENGTH) & (local[:, 2] <= FINGER_LENGTH / 2)
+        y = local[:, 1]
+        lo = jnp.min(jnp.where(between, y, jnp.inf))
+        hi = jnp.max(jnp.where(between, y, -jnp.inf))
+        has = jnp.any(between)
+        width = jnp.where(has, hi - lo + cfg.width_margin, jnp.inf)
+        centre_shift = jnp.where(has, 0.5 * (hi + lo), 0.0)
+        p = p + centre_shift * R[:, 1]  # centre the fingers on the object
+        local = (scene_pts - p) @ R
+        half_open = jnp.minimum(width, FINGER_STROKE) / 2
+        finger_half = jnp.array([FINGER_WIDTH / 2, FINGER_THICKNESS / 2, FINGER_LENGTH / 2])
+        hits = (_in_box(local, jnp.array([0.0, half_open + FINGER_THICKNESS / 2,
+                                          -FINGER_LENGTH / 2 + 0.01]), finger_half)
+                | _in_box(local, jnp.array([0.0, -half_open - FINGER_THICKNESS / 2,
+                                            -FINGER_LENGTH / 2 + 0.01]), finger_half)
+                | _in_box(local, jnp.array([0.0, 0.0, -FINGER_LENGTH - PALM_HALF[2]]),
+                          jnp.array(PALM_HALF)))
+        collides = jnp.any(hits & scene_mask)
+        # Antipodal: normals of the region near each jaw side against the closing axis.
+        near_lo = between & (y <= lo + 0.005)
+        near_hi = between & (y >= hi - 0.005)
+        antipodal = jnp.where(has, 0.5 * (jnp.any(near_lo) + jnp.any(near_hi)), 0.0) * \
+            (0.5 + 0.5 * (1.0 - jnp.abs(jnp.dot(n_seed, R[:, 1]))))
+        approach = jnp.clip(-R[2, 2], 0.0, 1.0)
+        margin = jnp.min(jnp.where(scene_mask, jnp.linalg.norm(local - jnp.array(
+            [0.0, 0.0, -FINGER_LENGTH]), axis=-1), jnp.inf))
+        clearance = jnp.clip(margin / 0.05, 0.0, 1.0)
+        off = p - centroid
+        off = off - jnp.dot(off, R[:, 2]) * R[:, 2]  # offset across the approach axis
+        centrality = jnp.clip(1.0 - jnp.linalg.norm(off) / 0.05, 0.0, 1.0)
+        score = (W_ANTIPODAL * antipodal + W_CENTRAL * centrality + W_APPROACH * approach
+                 + W_CLEARANCE * clearance)
+        ok = has & (width <= FINGER_STROKE) & ~collides
+        return p, jnp.minimum(width, FINGER_STROKE), jnp.where(ok, score, 0.0), ok
+
+    centroid = jnp.sum(jnp.where(region_mask[:, None], region_pts, 0.0), 0) / jnp.maximum(
+        jnp.sum(region_mask), 1)
+    pos, width, score, ok = jax.vmap(evaluate)(pos, rot, n_at)
+    ok = ok & enough
+    score = jnp.where(ok, score, 0.0)
+    pos = jnp.where(jnp.isfinite(pos), pos, 0.0)
+    return pos, rot, width, score, ok
