@@ -40,11 +40,6 @@ SUCCESS, FAILURE, INFEASIBLE = 0, 1, 2
 OUTCOME_NAMES = ("success", "failure", "infeasible")
 GRIPPER_OPEN, GRIPPER_CLOSED = 0.0, 255.0  # 2F-85 actuator control range
 
-
-def width_to_ctrl(width):
-    """2F-85 control for an opening of ``width`` m (0..0.085), taken as linear in the control:
-    0 is fully open (85 mm), 255 fully closed. An approximation of the linkage's map."""
-    return GRIPPER_CLOSED * jnp.clip(1.0 - width / robot.FINGER_STROKE, 0.0, 1.0)
 PARK_XY = (5.0, 5.0)  # m: removed objects rest on the table plane far from everything
 
 
@@ -91,7 +86,7 @@ class GraspAction:
 
     pos: jax.Array  # (3,) m
     rot: jax.Array  # (3, 3)
-    width: jax.Array  # () m, object width across the fingers; they open 1 cm wider (<= 0.085)
+    width: jax.Array  # () m, object width across the fingers (<= 0.085); the fingers open fully
     view_q: jax.Array  # (6,) arm joints of the next view, rad
 
 
@@ -256,11 +251,11 @@ class GraspEnv:
             q_now, jnp.stack([pre, action.pos, lift]), action.rot)
         q_pre, q_grasp, q_lift = qs[0], qs[1], qs[2]
         reachable = jnp.all(oks)
-        # Open to the grasp width plus 1 cm (the fingers open while the arm travels), move,
-        # approach, close, lift, hold.
+        # The fingers open fully (to the 85 mm stroke, while the arm travels) for every
+        # approach; the grasp width serves the candidate generator's stroke check.
         z0 = data.qpos[self.object_qadr + 2]
         d, hit_move = self._kinematic_move(data, q_now, q_pre)
-        opening = width_to_ctrl(action.width + 0.01)
+        opening = GRIPPER_OPEN
         d = d.replace(ctrl=d.ctrl.at[self.finger_act].set(opening))
         d, hit_sim = self._simulate(
             d, jnp.stack([q_pre, q_grasp, q_grasp, q_lift, q_lift]),

@@ -14,8 +14,8 @@ the paper's g = (x, y, z, theta, gamma, beta, w) as (pos, rot, width).
    finger slab), plus a margin; wider than the 85 mm stroke is invalid.
 5. Collision: no observed point (of the whole scene) may lie inside either finger or the palm
    (boxes of the 2F-85's size around the open fingers); colliding candidates are invalid.
-6. Confidence in [0, 1]: antipodal quality (points at both jaws, the seed normal across the
-   closing axis), centrality (the fingers' centre near the region's centroid: no corner cuts),
+6. Confidence in [0, 1]: antipodal quality (each jaw meets a flat face spread over the pad's
+   width, not a corner; the seed normal across the closing axis), centrality (the fingers' centre near the region's centroid: no corner cuts),
    approach (how vertical: top-down grasps are the reliable ones in clutter) and clearance
    (room around the fingers), weighted 0.3 / 0.3 / 0.25 / 0.15.
 
@@ -122,10 +122,10 @@ def generate_grasps(region_pts, region_mask, scene_pts, scene_mask, cam_pos,
     pos = base + cfg.grasp_depth * rot[:, :, 2]
 
     def evaluate(p, R, n_seed):
-        local = (region_pts - p) @ R  # region points in the grasp frame
-        between = region_mask & (jnp.abs(local[:, 0]) <= FINGER_WIDTH / 2) & \
-            (local[:, 2] >= -FINGER_LENGTH) & (local[:, 2] <= FINGER_LENGTH / 2)
-        y = local[:, 1]
+        local_region = (region_pts - p) @ R  # region points in the grasp frame
+        between = region_mask & (jnp.abs(local_region[:, 0]) <= FINGER_WIDTH / 2) & \
+            (local_region[:, 2] >= -FINGER_LENGTH) & (local_region[:, 2] <= FINGER_LENGTH / 2)
+        y = local_region[:, 1]
         lo = jnp.min(jnp.where(between, y, jnp.inf))
         hi = jnp.max(jnp.where(between, y, -jnp.inf))
         has = jnp.any(between)
@@ -142,10 +142,19 @@ def generate_grasps(region_pts, region_mask, scene_pts, scene_mask, cam_pos,
                 | _in_box(local, jnp.array([0.0, 0.0, -FINGER_LENGTH - PALM_HALF[2]]),
                           jnp.array(PALM_HALF)))
         collides = jnp.any(hits & scene_mask)
-        # Antipodal: normals of the region near each jaw side against the closing axis.
+        # Antipodal: each jaw should meet a flat face across the whole pad, not a corner: the
+        # points within 5 mm of each jaw's contact should spread over the pad's width.
+        x_loc = local_region[:, 0]
+
+        def spread(near):
+            return (jnp.max(jnp.where(near, x_loc, -jnp.inf))
+                    - jnp.min(jnp.where(near, x_loc, jnp.inf)))
+
         near_lo = between & (y <= lo + 0.005)
         near_hi = between & (y >= hi - 0.005)
-        antipodal = jnp.where(has, 0.5 * (jnp.any(near_lo) + jnp.any(near_hi)), 0.0) * \
+        contact = jnp.clip(jnp.minimum(spread(near_lo), spread(near_hi)) / (0.8 * FINGER_WIDTH),
+                           0.0, 1.0)
+        antipodal = jnp.where(has, contact, 0.0) * \
             (0.5 + 0.5 * (1.0 - jnp.abs(jnp.dot(n_seed, R[:, 1]))))
         approach = jnp.clip(-R[2, 2], 0.0, 1.0)
         margin = jnp.min(jnp.where(scene_mask, jnp.linalg.norm(local - jnp.array(

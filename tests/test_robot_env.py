@@ -210,12 +210,3 @@ def test_whole_workspace_is_reachable_top_down(mink_ik, view_q):
                                         extra_seeds=[view_q, robot.HOME_Q])
                     assert res.ok, (x, y, z, yaw, res.pos_err, res.rot_err)
 
-
-def test_gripper_width_control_spans_the_stroke():
-    from apeg_mjx.env import GRIPPER_CLOSED, GRIPPER_OPEN, width_to_ctrl
-
-    w = jnp.linspace(-0.01, 0.1, 12)
-    c = np.asarray(width_to_ctrl(w))
-    assert c[0] == GRIPPER_CLOSED and c[-1] == GRIPPER_OPEN
-    assert np.all(np.diff(c) <= 0)
-    assert np.isclose(float(width_to_ctrl(robot.FINGER_STROKE / 2)), GRIPPER_CLOSED / 2)
