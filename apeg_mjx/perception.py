@@ -9,7 +9,6 @@ surface / occlusion / semantic volumes (eqs. 1-5, 7) and the gain of every candi
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 
 from apeg_mjx import raycast
 from apeg_mjx.grounding import heatmap, target_region
