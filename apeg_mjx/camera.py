@@ -18,12 +18,10 @@ from apeg_mjx.assets.ur5e_robotiq import CameraConfig
 
 def pixel_rays(camera: CameraConfig) -> tuple[np.ndarray, np.ndarray]:
     """Unit ray directions (H*W, 3) in the camera frame and each ray's z-depth per unit length."""
-    n, f = camera.resolution, camera.focal_px
-    c = 0.5 * n
-    v, u = np.meshgrid(np.arange(n) + 0.5, np.arange(n) + 0.5, indexing="ij")
-    d = np.stack([(u - c) / f, -(v - c) / f, -np.ones_like(u)], axis=-1).reshape(-1, 3)
-    norm = np.linalg.norm(d, axis=1)
-    return d / norm[:, None], 1.0 / norm
+    from apeg_mjx.raycast import view_rays
+
+    dirs = view_rays(camera.resolution, camera.fovy_deg)
+    return dirs, -dirs[:, 2]  # the camera looks along -z
 
 
 def render_depth(mx, data, cam_pos, cam_mat, rays_cam, z_per_m, geom_object, geomgroup,

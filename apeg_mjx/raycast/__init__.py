@@ -112,7 +112,7 @@ def traverse(origin, direction, grid: GridConfig):
 
 
 def _first_surface(surface, cells, ok):
-    """Index along the ray of the first surface voxel (S if none) and the per-step flags."""
+    """Index along the ray of the first surface voxel (S if the ray meets none)."""
     on = ok & surface[cells[:, 0], cells[:, 1], cells[:, 2]]
     k_star = jnp.where(jnp.any(on), jnp.argmax(on), on.shape[0])
     return k_star

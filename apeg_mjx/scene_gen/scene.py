@@ -217,9 +217,14 @@ class _Settler:
         for i in range(self.n):
             self._park(i)
 
+    @staticmethod
+    def _park_pose(i: int) -> np.ndarray:
+        """Where object i waits, in the air far from everything (kept still while parked)."""
+        return np.array([50.0 + 2.0 * i, 50.0, 1.0, 1.0, 0.0, 0.0, 0.0])
+
     def _park(self, i: int) -> None:
         self.parked.add(i)
-        self.set_pose(i, np.array([50.0 + 2.0 * i, 50.0, 1.0, 1.0, 0.0, 0.0, 0.0]))
+        self.set_pose(i, self._park_pose(i))
 
     def set_pose(self, i: int, pose: np.ndarray) -> None:
         self.data.qpos[self.qadr[i]:self.qadr[i] + 7] = pose
@@ -248,8 +253,7 @@ class _Settler:
         for k in range(steps):
             mujoco.mj_step(self.model, self.data)
             for i in parked:  # keep waiting objects still, far away
-                self.data.qpos[self.qadr[i]:self.qadr[i] + 7] = [50.0 + 2.0 * i, 50.0, 1.0, 1, 0, 0, 0]
-                self.data.qvel[self.vadr[i]:self.vadr[i] + 6] = 0.0
+                self.set_pose(i, self._park_pose(i))
             if k % check_every == check_every - 1 and k * TIMESTEP > 0.2 and self.at_rest(watch):
                 return
             if not np.all(np.isfinite(self.data.qpos)):
