@@ -8,14 +8,19 @@ them.
 Grasp execution (documented simplification): moves between poses far apart (view -> pre-grasp,
 lift -> next view) are kinematic: the arm is placed at the target joints, with the straight
 joint-space path checked for collisions at ``collision_checks`` waypoints. The approach (10 cm
-along the gripper axis), closing, lift (15 cm up) and hold are simulated in MJX with the arm's
-and gripper's position actuators, so the outcome is decided by contact physics. Outcomes:
+along the gripper axis), closing, lift (15 cm up) and hold are simulated in MJX: the arm is driven
+kinematically (its joint positions and velocities prescribed every physics step along the
+straight joint path; heavy armature keeps the engine's arm motion equal to the prescribed one,
+see ``assets/ur5e_robotiq``), the gripper by its own actuator and linkage, and the objects by
+contact physics, which decide the outcome. Outcomes:
 
 - ``SUCCESS``: an object rose at least ``lift_success`` (10 cm) above where it lay and is still
   up after the hold; it then leaves the scene (parked far away on the table plane);
 - ``FAILURE``: nothing was lifted;
 - ``INFEASIBLE``: an IK failure, or during the motion an arm link (not the fingers) touched
   anything, or any robot geom touched the table. (The paper checks the final pose only.)
+- ``NO_GRASP``: the action carried no grasp (``execute`` false: the grasp module had no
+  candidate); the arm only moves to the next view. Reward -1, like a failed grasp: a lost cycle.
 
 A non-finite physics state marks that env failed and resets it (``metrics['nonfinite']``).
 Motion time is the joint-space distance over the UR5e's speed limits, summed over the segments.
@@ -36,8 +41,8 @@ from apeg_mjx.config import check_choice, check_range, field
 from apeg_mjx.ik import make_jax_ik
 from apeg_mjx.world import RAY_GEOMGROUP, World, initial_qpos
 
-SUCCESS, FAILURE, INFEASIBLE = 0, 1, 2
-OUTCOME_NAMES = ("success", "failure", "infeasible")
+SUCCESS, FAILURE, INFEASIBLE, NO_GRASP = 0, 1, 2, 3
+OUTCOME_NAMES = ("success", "failure", "infeasible", "no_grasp")
 GRIPPER_OPEN, GRIPPER_CLOSED = 0.0, 255.0  # 2F-85 actuator control range
 
 PARK_XY = (5.0, 5.0)  # m: removed objects rest on the table plane far from everything
@@ -88,6 +93,7 @@ class GraspAction:
     rot: jax.Array  # (3, 3)
     width: jax.Array  # () m, object width across the fingers (<= 0.085); the fingers open fully
     view_q: jax.Array  # (6,) arm joints of the next view, rad
+    execute: jax.Array  # () bool: False = no grasp this cycle, only the view move
 
 
 @struct.dataclass
@@ -221,15 +227,22 @@ class GraspEnv:
         alpha = np.concatenate([(np.arange(c) + 1) / c for c in counts])
         grip = jnp.concatenate([jnp.full(c, g, jnp.float32) for c, (_, g) in zip(counts, phases)])
         targets = waypoints[seg] + alpha[:, None] * (waypoints[seg + 1] - waypoints[seg])
+        starts = jnp.concatenate([waypoints[:1], targets[:-1]])
 
         def body(carry, x):
             d, hit = carry
-            q_target, g = x
-            ctrl = d.ctrl.at[self.arm_act].set(q_target).at[self.finger_act].set(g)
-            d = mjx.step(self.mx, d.replace(ctrl=ctrl))
+            q_start, q_target, g = x
+            # Kinematic arm: this step starts at q_start and moves at the velocity reaching
+            # q_target in one step; the engine integrates the same motion (ARM_ARMATURE).
+            d = d.replace(qpos=d.qpos.at[self.arm_qadr].set(q_start),
+                          qvel=d.qvel.at[self.arm_vadr].set((q_target - q_start) / self.dt),
+                          ctrl=d.ctrl.at[self.arm_act].set(q_target).at[self.finger_act].set(g))
+            d = mjx.step(self.mx, d)
             return (d, hit | self._collides(d, jnp.array(True))), None
 
-        (data, hit), _ = jax.lax.scan(body, (data, jnp.array(False)), (targets, grip))
+        (data, hit), _ = jax.lax.scan(body, (data, jnp.array(False)), (starts, targets, grip))
+        data = data.replace(qpos=data.qpos.at[self.arm_qadr].set(waypoints[-1]),
+                            qvel=data.qvel.at[self.arm_vadr].set(0.0))
         return data, hit
 
     def motion_time(self, *qs) -> jax.Array:
@@ -266,9 +279,11 @@ class GraspEnv:
         grasped = jnp.argmax(rise)
         lifted = rise[grasped] >= cfg.lift_success
         collided = hit_move | hit_sim
-        feasible = reachable & ~collided
-        outcome = jnp.where(~feasible, INFEASIBLE, jnp.where(lifted, SUCCESS, FAILURE))
-        # An infeasible grasp leaves the scene as it was (the motion is not executed).
+        execute = jnp.asarray(action.execute, bool)
+        feasible = reachable & ~collided & execute
+        outcome = jnp.where(~execute, NO_GRASP, jnp.where(
+            ~feasible, INFEASIBLE, jnp.where(lifted, SUCCESS, FAILURE)))
+        # An infeasible (or absent) grasp leaves the scene as it was (no motion executed).
         d = jax.tree_util.tree_map(lambda a, b: jnp.where(feasible, a, b), d, data)
         # The grasped object leaves the scene; the gripper opens; the arm goes to the next view.
         success = outcome == SUCCESS

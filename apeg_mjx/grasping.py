@@ -9,14 +9,15 @@ the paper's g = (x, y, z, theta, gamma, beta, w) as (pos, rot, width).
    turned toward the camera.
 3. Per seed, two approach directions (against the normal, and straight down) times ``num_yaw``
    rotations of the closing axis about the approach give the candidates; the pinch point sits
-   ``grasp_depth`` below the seed along the approach.
+   ``grasp_depth`` below the seed along the approach (less where the fingertips would come
+   within ``min_pinch_height`` of the table).
 4. Width: the extent along the closing axis of the region's points between the fingers (the
    finger slab), plus a margin; wider than the 85 mm stroke is invalid.
 5. Collision: no observed point (of the whole scene) may lie inside either finger or the palm
    (boxes of the 2F-85's size around the open fingers); colliding candidates are invalid.
 6. Confidence in [0, 1]: antipodal quality (each jaw meets a flat face spread over the pad's
    width, not a corner; the seed normal across the closing axis), centrality (the fingers' centre near the region's centroid: no corner cuts),
-   approach (how vertical: top-down grasps are the reliable ones in clutter) and clearance
+   approach (cos^4 of the tilt from vertical: top-down grasps are the reliable ones) and clearance
    (room around the fingers), weighted 0.3 / 0.3 / 0.25 / 0.15.
 
 An empty or tiny region (fewer than ``min_points`` points) yields no valid candidate: all-false
@@ -45,7 +46,8 @@ class GraspConfig:
     num_seeds: int = field(16, "farthest-point seeds on the region")
     num_yaw: int = field(4, "closing-axis rotations about each approach")
     k: int = field(16, "neighbours for the normals")
-    grasp_depth: float = field(0.015, "pinch point below the seed along the approach, m")
+    grasp_depth: float = field(0.03, "pinch point below the seed along the approach, m")
+    min_pinch_height: float = field(0.012, "the pinch stays this far above the table (z = 0), m")
     width_margin: float = field(0.01, "added to the measured width, m")
     min_points: int = field(10, "regions with fewer points give no candidates")
 
@@ -53,7 +55,8 @@ class GraspConfig:
         check_range("GraspConfig.num_seeds", self.num_seeds, 1, 512)
         check_range("GraspConfig.num_yaw", self.num_yaw, 1, 32)
         check_range("GraspConfig.k", self.k, 3, 128)
-        check_range("GraspConfig.grasp_depth", self.grasp_depth, 0.0, 0.05)
+        check_range("GraspConfig.grasp_depth", self.grasp_depth, 0.0, 0.08)
+        check_range("GraspConfig.min_pinch_height", self.min_pinch_height, 0.0, 0.1)
 
     @property
     def num_candidates(self) -> int:
@@ -119,7 +122,14 @@ def generate_grasps(region_pts, region_mask, scene_pts, scene_mask, cam_pos,
     rot = rot.reshape(-1, 3, 3)
     base = jnp.repeat(seed_pts, cfg.num_yaw, axis=0)
     n_at = jnp.repeat(seed_n, cfg.num_yaw, axis=0)
-    pos = base + cfg.grasp_depth * rot[:, :, 2]
+    # Deep enough for the pads to reach a round object's widest slice, but the fingertips stay
+    # above the table (z = 0): the depth shrinks for seeds low on the table.
+    # On a tilted approach the open fingers' lowest corners sit below the pinch point.
+    below = 0.5 * FINGER_STROKE * jnp.abs(rot[:, 2, 1]) + 0.5 * FINGER_WIDTH * jnp.abs(rot[:, 2, 0])
+    down_rate = jnp.maximum(-rot[:, 2, 2], 1e-3)
+    depth = jnp.clip((base[:, 2] - below - cfg.min_pinch_height) / down_rate, 0.0,
+                     cfg.grasp_depth)
+    pos = base + depth[:, None] * rot[:, :, 2]
 
     def evaluate(p, R, n_seed):
         local_region = (region_pts - p) @ R  # region points in the grasp frame
@@ -156,7 +166,7 @@ def generate_grasps(region_pts, region_mask, scene_pts, scene_mask, cam_pos,
                            0.0, 1.0)
         antipodal = jnp.where(has, contact, 0.0) * \
             (0.5 + 0.5 * (1.0 - jnp.abs(jnp.dot(n_seed, R[:, 1]))))
-        approach = jnp.clip(-R[2, 2], 0.0, 1.0)
+        approach = jnp.clip(-R[2, 2], 0.0, 1.0) ** 4  # 1 top-down, 0.45 at 35 deg tilt
         margin = jnp.min(jnp.where(scene_mask, jnp.linalg.norm(local - jnp.array(
             [0.0, 0.0, -FINGER_LENGTH]), axis=-1), jnp.inf))
         clearance = jnp.clip(margin / 0.05, 0.0, 1.0)

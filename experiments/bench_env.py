@@ -117,11 +117,11 @@ def bench_world(n_objects: int, batches, grasp_batches, pairs: int, reps: int, v
         if B in grasp_batches:
             act = GraspAction(pos=jnp.tile(jnp.asarray(pos, jnp.float32), (B, 1)),
                               rot=jnp.tile(jnp.asarray(R, jnp.float32), (B, 1, 1)),
-                              width=jnp.full((B,), 0.085),
+                              width=jnp.full((B,), 0.085), execute=jnp.ones(B, bool),
                               view_q=jnp.tile(jnp.asarray(view_q, jnp.float32), (B, 1)))
             out, grasp_compile = timed(lambda: grasp(states, act))
             _, grasp_s = timed(lambda: grasp(states, act))
-            outcomes = np.bincount(np.asarray(out.info["outcome"]), minlength=3)
+            outcomes = np.bincount(np.asarray(out.info["outcome"]), minlength=4)
             row.update({"grasp_compile_s": grasp_compile, "grasps_per_s": B / grasp_s,
                         "outcomes_success_failure_infeasible": outcomes.tolist(),
                         "nonfinite": int(np.asarray(out.metrics["nonfinite"]).sum())})

@@ -134,8 +134,8 @@ def _action(positions, view_q):
     n = len(positions)
     R = jnp.asarray(TOP_DOWN, jnp.float32)
     return GraspAction(pos=jnp.asarray(positions, jnp.float32), rot=jnp.stack([R] * n),
-                       width=jnp.full((n,), 0.085), view_q=jnp.stack([jnp.asarray(view_q,
-                                                                                  jnp.float32)] * n))
+                       width=jnp.full((n,), 0.085), execute=jnp.ones(n, bool),
+                       view_q=jnp.stack([jnp.asarray(view_q, jnp.float32)] * n))
 
 
 def test_grasp_box_succeeds_empty_table_fails(box_env, view_q):

@@ -112,13 +112,15 @@ class DSAC:
         return AgentState(actor, critic, target, log_alpha, actor_opt, critic_opt, alpha_opt,
                           st.step + 1), info
 
-    def act(self, st: AgentState, obs, rng, epsilon=0.0, greedy: bool = False):
+    def act(self, st: AgentState, obs, rng, epsilon=0.0, greedy=False):
         """Actions (B,): with probability epsilon the most confident candidate (warm-up),
-        otherwise a sample from the policy (its argmax if ``greedy``). Masked never chosen."""
+        otherwise a sample from the policy (its argmax if ``greedy``, a bool that may be
+        traced). Masked candidates are never chosen."""
         logits = self.logits(st.actor, obs)
         logp = losses.masked_log_softmax(logits, obs["mask"])
         r1, r2 = jax.random.split(rng)
-        policy = jnp.argmax(logp, -1) if greedy else jax.random.categorical(r1, logp, axis=-1)
+        policy = jnp.where(greedy, jnp.argmax(logp, -1),
+                           jax.random.categorical(r1, logp, axis=-1))
         confidence = jnp.where(obs["mask"], obs["grasp_feat"][..., -1], -jnp.inf)
         guided = jnp.argmax(confidence, -1)
         explore = jax.random.uniform(r2, policy.shape) < epsilon

@@ -12,6 +12,13 @@ project's own, all primitives MJX collides with objects:
   boxes, with friction 1.0 and condim 4 (torsional friction, so a pinched object does not spin
   about the pad normal). The gripper keeps its real kinematics: the 4-bar linkage (connect
   equalities, a fixed tendon) and the 0-85 mm stroke.
+- The arm is driven kinematically in simulation (the env prescribes its joint positions and
+  velocities every physics step): its joints get ``ARM_ARMATURE`` (kg m^2), so that contact
+  reactions, gravity and the position actuators change the prescribed velocity by < 0.1 % per
+  step and the physics engine sees the same motion the arm makes. Driven by its position
+  actuators instead, the Menagerie arm lags its targets by 5-12 degrees in a 0.25 s move and the
+  engine's and the drawn motion disagree, which let a pinched 4 cm box slip out of the pads at 5
+  of 6 positions (measured with MuJoCo C); kinematically driven it was lifted at all 6.
 - Robot geoms have contype 2, conaffinity 1: they collide with objects and the table
   (contype = conaffinity = 1) but not with each other (self-collision is left to the joint
   limits), and sit in geom group 4 so that camera rays (groups 0 and 3) see only the scene.
@@ -37,8 +44,9 @@ from apeg_mjx.config import check_range, field
 PREFIX = "robot/"
 GRIPPER = PREFIX + "gripper/"
 BASE_POS = (-0.50, 0.0, 0.0)  # world, m
-ARM_JOINTS = tuple(PREFIX + j for j in ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint",
-                                        "wrist_1_joint", "wrist_2_joint", "wrist_3_joint"))
+_ARM_JOINT_NAMES = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint",
+                    "wrist_2_joint", "wrist_3_joint")
+ARM_JOINTS = tuple(PREFIX + j for j in _ARM_JOINT_NAMES)
 # Radians. Camera above the workspace looking down (home of the view table's search).
 HOME_Q = (0.0, -1.9, 1.9, -1.57, -1.57, 0.0)
 PINCH_SITE = GRIPPER + "pinch"  # between the pads' tips: the grasp point
@@ -48,6 +56,7 @@ ROBOT_CONTYPE, ROBOT_CONAFFINITY, ROBOT_GROUP = 2, 1, 4
 PAD_FRICTION = (1.0, 0.01, 0.0001)
 PAD_CONDIM = 4
 FINGER_STROKE = 0.085  # m, fully open
+ARM_ARMATURE = 1.0e4  # kg m^2 on each arm joint: the arm is driven kinematically (see above)
 # UR5e joint speed limits (rad/s), from the UR5e datasheet: 180 deg/s for every joint.
 JOINT_SPEED_LIMIT = np.full(6, np.pi)
 
@@ -136,6 +145,9 @@ def robot_spec(camera: CameraConfig = CameraConfig()) -> mujoco.MjSpec:
         if geom.name.endswith(("pad1", "pad2")):
             geom.friction = list(PAD_FRICTION)
             geom.condim = PAD_CONDIM
+    for joint in ur.joints:
+        if joint.name in _ARM_JOINT_NAMES:
+            joint.armature = ARM_ARMATURE
     for light in list(ur.lights):
         ur.delete(light)
     return ur

@@ -1,0 +1,149 @@
+"""The closed loop of one env (DESIGN.md, "The closed loop"), shared by ``train`` and ``eval``.
+
+One grasp-observe cycle: the env's observation (depth + segmentation at the current view) ->
+grounding heatmap -> volumes and the next best view (``perception``) -> the top-ranked object's
+local cloud -> K grasp candidates (``grasping``) -> a candidate picked by the policy ->
+``GraspEnv.step`` executes it and moves the camera to the chosen view.
+
+Set-up (numpy, outside jit): ``ClosedLoop.build`` makes the env over a bank of scenes, the
+per-scene object relevance from the grounder, and the view table; every episode starts at the
+table's highest view (the "fixed view" of the single-view baseline). ``propose`` and ``action``
+are pure and jittable for one env; vmap them over envs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from apeg_mjx import perception, raycast
+from apeg_mjx.config import check_choice, check_range, field
+from apeg_mjx.dsac.networks import canonical_grasp_points, grasp_as_points
+from apeg_mjx.env import EnvConfig, GraspAction, GraspEnv, scene_bank
+from apeg_mjx.grasping import GraspConfig, farthest_point_sampling, generate_grasps
+from apeg_mjx.grounding import MetadataGrounder
+from apeg_mjx.views import ViewConfig, view_table
+from apeg_mjx.world import World
+
+NBV_MODES = ("joint", "occlusion", "random", "fixed")
+
+
+@dataclasses.dataclass(frozen=True)
+class LoopConfig:
+    nbv: str = field("joint", "next-view rule: joint (APeG V_os), occlusion (Breyer V_occ), "
+                     "random, fixed (stay at the start view)", choices=NBV_MODES)
+    cloud_points: int = field(128, "points of the target's local cloud fed to the policy")
+    gain_rays: int = field(16, "rays per side of each candidate view's gain image")
+
+    def __post_init__(self):
+        check_choice("LoopConfig.nbv", self.nbv, NBV_MODES)
+        check_range("LoopConfig.cloud_points", self.cloud_points, 8, 4096)
+        check_range("LoopConfig.gain_rays", self.gain_rays, 2, 128)
+
+
+@struct.dataclass
+class Proposal:
+    """What the policy sees in one env, and the view chosen for after the grasp.
+
+    ``cloud`` is the target's local cloud in world metres minus ``centre``; grasps are world
+    frame (rot columns x, closing y, approach z).
+    """
+
+    cloud: jax.Array  # (C, 3)
+    cloud_mask: jax.Array  # (C,)
+    centre: jax.Array  # (3,) world, m
+    pos: jax.Array  # (K, 3)
+    rot: jax.Array  # (K, 3, 3)
+    width: jax.Array  # (K,) m
+    score: jax.Array  # (K,) generator confidence in [0, 1]
+    mask: jax.Array  # (K,) valid candidates
+    target: jax.Array  # () object index of the region, -1 = none visible
+    view: jax.Array  # () index into the view table of the next view
+
+
+class ClosedLoop:
+    """The env plus everything the loop needs around it, for one object set."""
+
+    def __init__(self, env: GraspEnv, scores: np.ndarray, cfg: LoopConfig = LoopConfig(),
+                 grid: raycast.GridConfig = raycast.GridConfig(),
+                 grasp: GraspConfig = GraspConfig(), views: ViewConfig = ViewConfig()):
+        self.env, self.cfg, self.grid, self.grasp = env, cfg, grid, grasp
+        cam = env.world.camera
+        table = view_table(views, cam)
+        self.view_pos = jnp.asarray(table.positions, jnp.float32)
+        self.view_mat = jnp.asarray(table.rotations, jnp.float32)
+        self.view_q = jnp.asarray(table.joints, jnp.float32)
+        self.start_view = int(np.argmax(table.positions[:, 2]))
+        self.scores = jnp.asarray(scores, jnp.float32)  # (bank, N) relevance per scene
+        self.K = jnp.asarray(cam.intrinsics, jnp.float32)
+        self.gain_rays = jnp.asarray(raycast.view_rays(cfg.gain_rays, cam.fovy_deg))
+        self.canonical = jnp.asarray(canonical_grasp_points())
+
+    @classmethod
+    def build(cls, world: World, scenes, env_cfg: EnvConfig = EnvConfig(),
+              cfg: LoopConfig = LoopConfig(), grounder=None, **kw) -> ClosedLoop:
+        """Env over ``scenes`` (one object set), episodes starting at the highest view."""
+        grounder = grounder or MetadataGrounder()
+        views = kw.get("views", ViewConfig())
+        start_q = view_table(views, world.camera)
+        start = start_q.joints[int(np.argmax(start_q.positions[:, 2]))]
+        bank_q, bank_t = scene_bank(world, scenes)
+        bank_q[:, world.arm_qadr] = start
+        scores = np.stack([grounder.scores(sc.keyword, sc.object_names) for sc in scenes])
+        return cls(GraspEnv(world, bank_q, bank_t, env_cfg), scores, cfg, **kw)
+
+    @property
+    def num_candidates(self) -> int:
+        return self.grasp.num_candidates
+
+    def propose(self, state, rng, nbv=None) -> Proposal:
+        """Perception, target, candidates and next view for one env's current observation.
+
+        ``nbv``: None uses ``cfg.nbv``; an int (may be traced) indexes ``NBV_MODES``, so one
+        compiled loop can run every view rule (both gains are then computed).
+        """
+        obs = state.obs
+        scores = self.scores[state.info["scene"]]
+        vol = perception.perceive(obs.depth, obs.seg, self.K, obs.cam_pos, obs.cam_mat, scores,
+                                  self.grid)
+        if nbv is None:
+            mode = "joint" if self.cfg.nbv == "fixed" else self.cfg.nbv
+            best, _ = perception.next_best_view(rng, vol, self.view_pos, self.view_mat,
+                                                self.gain_rays, self.grid, mode)
+            if self.cfg.nbv == "fixed":
+                best = jnp.asarray(self.start_view)
+        else:
+            joint, _ = perception.next_best_view(rng, vol, self.view_pos, self.view_mat,
+                                                 self.gain_rays, self.grid, "joint")
+            occ, _ = perception.next_best_view(rng, vol, self.view_pos, self.view_mat,
+                                               self.gain_rays, self.grid, "occlusion")
+            rand = jax.random.randint(rng, (), 0, self.view_pos.shape[0])
+            best = jnp.stack([joint, occ, rand, jnp.asarray(self.start_view)])[nbv]
+        tgt, region = perception.target(vol, obs.seg, scores, self.env.world.num_objects)
+        pts, valid = vol["points"], vol["valid"]
+        pos, rot, width, score, mask = generate_grasps(pts, region, pts, valid, obs.cam_pos,
+                                                       self.grasp)
+        idx = farthest_point_sampling(pts, region, self.cfg.cloud_points)
+        n = jnp.maximum(jnp.sum(region), 1)
+        centre = jnp.sum(jnp.where(region[:, None], pts, 0.0), 0) / n
+        cloud = jnp.where(region[idx, None], pts[idx] - centre, 0.0)
+        return Proposal(cloud, region[idx], centre, pos, rot, width, score, mask, tgt,
+                        best.astype(jnp.int32))
+
+    def action(self, prop: Proposal, k) -> GraspAction:
+        """Candidate ``k`` as the env's action (no grasp if there is no valid candidate)."""
+        return GraspAction(pos=prop.pos[k], rot=prop.rot[k], width=prop.width[k],
+                           view_q=self.view_q[prop.view], execute=jnp.any(prop.mask))
+
+    def policy_obs(self, prop: Proposal) -> dict:
+        """The DSAC networks' inputs (batched Proposal -> batched dict; see dsac.agent)."""
+        def one(p):
+            pts = grasp_as_points(p.pos - p.centre, p.rot, p.width, self.canonical)
+            return {"cloud": p.cloud, "cloud_mask": p.cloud_mask, "grasp_pts": pts,
+                    "grasp_feat": jnp.stack([p.width, p.score], -1), "mask": p.mask}
+
+        return jax.vmap(one)(prop)

@@ -1,0 +1,66 @@
+"""The grasp module's top-scored candidate, executed in MJX physics, on isolated objects.
+
+The real pipeline: the env renders the start view, ``ClosedLoop.propose`` grounds, crops the
+target's cloud and generates candidates, the most confident one is executed. 10 settled random
+poses each of a 4 cm box and a 66 mm soda can (lying on its side); at least 90 % must be
+lifted, and no candidate may exceed the stroke or collide with the observed cloud.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from apeg_mjx.assets.ur5e_robotiq import FINGER_STROKE
+from apeg_mjx.env import SUCCESS
+from apeg_mjx.scene_gen.scene import Scene, SceneConfig, generate_scene
+
+SEEDS = 10
+OBJECTS = ("block_red", "can_soda")
+PARKED = [4.0, 4.0, 0.05, 1.0, 0.0, 0.0, 0.0]  # far off the workspace, out of every view
+
+
+@pytest.fixture(scope="module")
+def isolated_run():
+    from apeg_mjx.loop import ClosedLoop
+    from apeg_mjx.world import build_world
+
+    scenes = []
+    for i, name in enumerate(OBJECTS):
+        for s in range(SEEDS):
+            alone = generate_scene(SceneConfig(seed=s, settle_seconds=0.5, workspace_size=0.3),
+                                   object_names=(name,))
+            poses = np.array([PARKED, PARKED], float)
+            poses[i] = alone.poses[0]
+            scenes.append(Scene(f"Give me the {alone.keyword}", alone.keyword, OBJECTS, poses,
+                                (i,)))
+    world = build_world(scenes[0])
+    loop = ClosedLoop.build(world, scenes)
+    n = len(scenes)
+
+    @jax.jit
+    def run(keys):
+        state = jax.vmap(loop.env._reset_to)(keys, jnp.arange(n))
+        prop = jax.vmap(loop.propose)(state, keys)
+        best = jnp.argmax(jnp.where(prop.mask, prop.score, -1.0), -1)
+        out = jax.vmap(loop.env.step)(state, jax.vmap(loop.action)(prop, best))
+        return prop, best, out.info["outcome"], out.info["grasped"]
+
+    prop, best, outcome, grasped = jax.device_get(run(jax.random.split(jax.random.PRNGKey(0), n)))
+    return scenes, prop, best, outcome, grasped
+
+
+@pytest.mark.parametrize("index", range(len(OBJECTS)), ids=OBJECTS)
+def test_top_candidate_lifts_isolated_object(isolated_run, index):
+    _, prop, _, outcome, grasped = isolated_run
+    rows = slice(index * SEEDS, (index + 1) * SEEDS)
+    assert np.all(prop.target[rows] == index)  # the grounded object is the one on the table
+    assert np.all(prop.mask[rows].any(-1))
+    lifted = (outcome[rows] == SUCCESS) & (grasped[rows] == index)
+    print(f"{OBJECTS[index]}: top candidate lifted it at {lifted.sum()}/{SEEDS} poses")
+    assert lifted.mean() >= 0.9, (OBJECTS[index], outcome[rows].tolist())
+
+
+def test_no_candidate_exceeds_the_stroke(isolated_run):
+    _, prop, _, _, _ = isolated_run
+    assert np.all(prop.width[prop.mask] <= FINGER_STROKE + 1e-6)

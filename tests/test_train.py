@@ -1,0 +1,66 @@
+"""The closed-loop training command: a short CPU run with 2 envs trains, checkpoints and resumes
+to identical parameters; bad resumes fail clearly."""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from apeg_mjx.train import CHECKPOINT, CURVE, METRICS, POLICY, TrainConfig, main, run
+
+TINY = dict(num_envs=2, objects=2, scenes=2, eval_scenes=1, updates_per_iteration=1,
+            batch_size=2, replay_capacity=16, warmup_iterations=1, checkpoint_every=1,
+            eval_rounds=0)
+
+
+@pytest.fixture(scope="module")
+def straight(tmp_path_factory):
+    out = tmp_path_factory.mktemp("straight")
+    cfg = TrainConfig(iterations=3, out=str(out), **{**TINY, "eval_rounds": 1})
+    carry, rows, summary = run(cfg, progress=False)
+    return out, carry, rows, summary
+
+
+def test_short_run_trains_and_writes_its_files(straight):
+    out, carry, rows, summary = straight
+    assert [r["iteration"] for r in rows] == [1, 2, 3]
+    for method in ("policy", "confidence"):
+        h = summary["heldout"][method]
+        assert h["episodes"] == 2 and 0 <= h["TSR"] <= 1 and 0 <= h["GSR"] <= 1
+        assert h["AGM"] == 1.0  # 2 objects: one cycle per episode
+    for name in (CHECKPOINT, POLICY, METRICS, CURVE, "config.json"):
+        assert (out / name).stat().st_size > 0, name
+    assert (out / CURVE).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    lines = (out / METRICS).read_text().splitlines()
+    assert [json.loads(x)["iteration"] for x in lines] == [1, 2, 3]
+    assert int(carry.agent.step) >= 1  # gradient steps ran once the buffer held a batch
+    assert int(carry.buffer.size) >= 2
+    for r in rows:
+        assert all(np.isfinite(v) for v in r.values())
+        assert 0 <= r["grasp_successes"] <= r["grasps"] <= 2
+
+
+def test_resume_gives_the_uninterrupted_result(straight, tmp_path):
+    out, carry, _, _ = straight
+    run(TrainConfig(iterations=2, out=str(tmp_path), **TINY), progress=False)
+    resumed, rows, _ = run(TrainConfig(iterations=3, out=str(tmp_path), resume=True, **TINY),
+                        progress=False)
+    assert [r["iteration"] for r in rows] == [1, 2, 3]
+    same = jax.tree_util.tree_map(lambda a, b: bool(np.array_equal(np.asarray(a), np.asarray(b))),
+                                  carry.agent, resumed.agent)
+    assert all(jax.tree_util.tree_leaves(same))
+    np.testing.assert_array_equal(carry.env.data.qpos, resumed.env.data.qpos)
+
+
+def test_bad_resume_and_overwrite_are_errors(straight, tmp_path, capsys):
+    out = straight[0]
+    assert main(["--out", str(out), "--num-envs", "2", "--objects", "2"]) == 2
+    assert "pass --resume" in capsys.readouterr().err
+    assert main(["--out", str(tmp_path / "none"), "--resume"]) == 2
+    assert "config.json is missing" in capsys.readouterr().err
+    flags = [f"--{k.replace('_', '-')}={v}" for k, v in TINY.items() if k != "num_envs"]
+    assert main(["--out", str(out), "--resume", "--num-envs", "4", *flags]) == 2
+    assert "train.num_envs is 4 but the run" in capsys.readouterr().err
+    assert main(["--num-envs", "0"]) == 2
+    assert "TrainConfig.num_envs=0 is outside" in capsys.readouterr().err
