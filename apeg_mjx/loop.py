@@ -25,7 +25,7 @@ from apeg_mjx.config import check_choice, check_range, field
 from apeg_mjx.dsac.networks import canonical_grasp_points, grasp_as_points
 from apeg_mjx.env import EnvConfig, GraspAction, GraspEnv, scene_bank
 from apeg_mjx.grasping import GraspConfig, farthest_point_sampling, generate_grasps
-from apeg_mjx.grounding import MetadataGrounder
+from apeg_mjx.grounding import MetadataGrounder, target_region
 from apeg_mjx.views import ViewConfig, view_table
 from apeg_mjx.world import World
 
@@ -100,8 +100,8 @@ class ClosedLoop:
     def num_candidates(self) -> int:
         return self.grasp.num_candidates
 
-    def propose(self, state, rng, nbv=None) -> Proposal:
-        """Perception, target, candidates and next view for one env's current observation.
+    def perceive(self, state, rng, nbv=None):
+        """Active perception of one env: (volumes dict, chosen view index, view gains (V,)).
 
         ``nbv``: None uses ``cfg.nbv``; an int (may be traced) indexes ``NBV_MODES``, so one
         compiled loop can run every view rule (both gains are then computed).
@@ -110,29 +110,54 @@ class ClosedLoop:
         scores = self.scores[state.info["scene"]]
         vol = perception.perceive(obs.depth, obs.seg, self.K, obs.cam_pos, obs.cam_mat, scores,
                                   self.grid)
+        fixed = jnp.asarray(self.start_view)
         if nbv is None:
             mode = "joint" if self.cfg.nbv == "fixed" else self.cfg.nbv
-            best, _ = perception.next_best_view(rng, vol, self.view_pos, self.view_mat,
-                                                self.gain_rays, self.grid, mode)
+            best, gains = perception.next_best_view(rng, vol, self.view_pos, self.view_mat,
+                                                    self.gain_rays, self.grid, mode)
             if self.cfg.nbv == "fixed":
-                best = jnp.asarray(self.start_view)
-        else:
-            joint, _ = perception.next_best_view(rng, vol, self.view_pos, self.view_mat,
-                                                 self.gain_rays, self.grid, "joint")
-            occ, _ = perception.next_best_view(rng, vol, self.view_pos, self.view_mat,
+                best = fixed
+            return vol, best, gains
+        joint, g_joint = perception.next_best_view(rng, vol, self.view_pos, self.view_mat,
+                                                   self.gain_rays, self.grid, "joint")
+        occ, g_occ = perception.next_best_view(rng, vol, self.view_pos, self.view_mat,
                                                self.gain_rays, self.grid, "occlusion")
-            rand = jax.random.randint(rng, (), 0, self.view_pos.shape[0])
-            best = jnp.stack([joint, occ, rand, jnp.asarray(self.start_view)])[nbv]
-        tgt, region = perception.target(vol, obs.seg, scores, self.env.world.num_objects)
-        pts, valid = vol["points"], vol["valid"]
-        pos, rot, width, score, mask = generate_grasps(pts, region, pts, valid, obs.cam_pos,
+        rand = jax.random.randint(rng, (), 0, self.view_pos.shape[0])
+        best = jnp.stack([joint, occ, rand, fixed])[nbv]
+        gains = jnp.where(nbv == 1, g_occ, g_joint)
+        return vol, best, gains
+
+    def candidates(self, points, valid, seg_flat, scores, cam_pos, view) -> Proposal:
+        """Target region, its local cloud and the grasp candidates from world points (P, 3)."""
+        tgt, region = target_region(points, valid, seg_flat, scores,
+                                               self.env.world.num_objects)
+        pos, rot, width, score, mask = generate_grasps(points, region, points, valid, cam_pos,
                                                        self.grasp)
-        idx = farthest_point_sampling(pts, region, self.cfg.cloud_points)
+        idx = farthest_point_sampling(points, region, self.cfg.cloud_points)
         n = jnp.maximum(jnp.sum(region), 1)
-        centre = jnp.sum(jnp.where(region[:, None], pts, 0.0), 0) / n
-        cloud = jnp.where(region[idx, None], pts[idx] - centre, 0.0)
+        centre = jnp.sum(jnp.where(region[:, None], points, 0.0), 0) / n
+        cloud = jnp.where(region[idx, None], points[idx] - centre, 0.0)
         return Proposal(cloud, region[idx], centre, pos, rot, width, score, mask, tgt,
-                        best.astype(jnp.int32))
+                        jnp.asarray(view).astype(jnp.int32))
+
+    def propose(self, state, rng, nbv=None) -> Proposal:
+        """Perception, target, candidates and next view for one env's current observation."""
+        vol, best, _ = self.perceive(state, rng, nbv)
+        return self.candidates(vol["points"], vol["valid"], state.obs.seg.reshape(-1),
+                               self.scores[state.info["scene"]], state.obs.cam_pos, best)
+
+    def propose_scan(self, state, scan_views) -> Proposal:
+        """The multi-view baseline: observe from every view in ``scan_views`` (indices into the
+        view table), fuse the clouds, propose on the fused cloud; the next view is the first."""
+        def look(q):
+            d = state.data.replace(qpos=state.data.qpos.at[self.env.arm_qadr].set(q))
+            o = self.env.observe(d)
+            pts, valid = raycast.depth_to_points(o.depth, self.K, o.cam_pos, o.cam_mat)
+            return pts, valid, o.seg.reshape(-1), o.cam_pos
+
+        pts, valid, seg, cams = jax.vmap(look)(self.view_q[scan_views])
+        return self.candidates(pts.reshape(-1, 3), valid.reshape(-1), seg.reshape(-1),
+                               self.scores[state.info["scene"]], cams.mean(0), scan_views[0])
 
     def action(self, prop: Proposal, k) -> GraspAction:
         """Candidate ``k`` as the env's action (no grasp if there is no valid candidate)."""

@@ -62,6 +62,10 @@ class TrainConfig:
     seed: int = field(0, "makes the run reproducible (scenes, policy, envs)")
     out: str = field("runs/train", "folder for metrics, curve, checkpoints")
     resume: bool = field(False, "continue from OUT/checkpoint.msgpack")
+    plot: bool = field(True, "write learning_curve.png (--no-plot where matplotlib is missing; "
+                       "--replot makes it later from metrics.jsonl)")
+    time_limit: float = field(0.0, "stop (with a checkpoint) after this many seconds of "
+                              "iterations; 0 = none. Continue later with --resume")
 
     def __post_init__(self):
         check_range("TrainConfig.num_envs", self.num_envs, 1, 1 << 16)
@@ -78,6 +82,7 @@ class TrainConfig:
         check_range("TrainConfig.epsilon_final", self.epsilon_final, 0.0, 1.0)
         check_range("TrainConfig.max_geom_pairs", self.max_geom_pairs, 0, 4096)
         check_range("TrainConfig.checkpoint_every", self.checkpoint_every, 1, 10 ** 7)
+        check_range("TrainConfig.time_limit", self.time_limit, 0.0, 1e7)
 
     @property
     def max_attempts(self) -> int:
@@ -264,7 +269,8 @@ class Trainer:
 
 def _config_record(cfg: TrainConfig, dsac: DSACConfig, loop_cfg: LoopConfig,
                    env_cfg: EnvConfig) -> dict:
-    skip = {"out", "resume", "iterations", "checkpoint_every", "eval_rounds"}  # may change on resume
+    skip = {"out", "resume", "iterations", "checkpoint_every", "eval_rounds", "time_limit",
+            "plot"}  # may change on resume
     rec = {k: v for k, v in dataclasses.asdict(cfg).items() if k not in skip}
     return {"train": rec, "dsac": dataclasses.asdict(dsac), "loop": dataclasses.asdict(loop_cfg),
             "env": dataclasses.asdict(env_cfg)}
@@ -283,19 +289,38 @@ def _check_resume_config(out: pathlib.Path, record: dict) -> None:
                                  f"{old!r}; resume with the same settings or a new --out")
 
 
+def _leaves_dict(tree) -> dict:
+    """A pytree's leaves as {index: numpy array}: msgpack-able for any pytree (mjx.Data too)."""
+    return {str(i): np.asarray(x) for i, x in enumerate(jax.tree_util.tree_leaves(
+        jax.device_get(tree)))}
+
+
 def save_checkpoint(out: pathlib.Path, carry: Carry) -> None:
-    atomic_write_bytes(out / CHECKPOINT, serialization.to_bytes(jax.device_get(carry)))
+    atomic_write_bytes(out / CHECKPOINT, serialization.msgpack_serialize(_leaves_dict(carry)))
     atomic_write_bytes(out / POLICY, serialization.to_bytes(jax.device_get(carry.agent.actor)))
 
 
 def load_checkpoint(out: pathlib.Path, template: Carry) -> Carry:
+    """The carry saved in OUT/checkpoint.msgpack; shapes and dtypes must match ``template``."""
     path = out / CHECKPOINT
     if not path.exists():
         raise FileNotFoundError(f"--resume: no checkpoint at {path}")
     try:
-        return serialization.from_bytes(template, path.read_bytes())
-    except Exception as e:  # corrupt or from another configuration
-        raise ValueError(f"--resume: {path} does not match this configuration ({e})") from e
+        saved = serialization.msgpack_restore(path.read_bytes())
+    except Exception as e:
+        raise ValueError(f"--resume: {path} is not a readable checkpoint ({e})") from e
+    leaves, treedef = jax.tree_util.tree_flatten(template)
+    if len(saved) != len(leaves):
+        raise ValueError(f"--resume: {path} holds {len(saved)} arrays, this configuration "
+                         f"needs {len(leaves)}")
+    restored = []
+    for i, ref in enumerate(leaves):
+        x = np.asarray(saved[str(i)])
+        if x.shape != ref.shape or x.dtype != ref.dtype:
+            raise ValueError(f"--resume: array {i} of {path} is {x.dtype}{list(x.shape)}, this "
+                             f"configuration needs {ref.dtype}{list(ref.shape)}")
+        restored.append(jnp.asarray(x))
+    return jax.tree_util.tree_unflatten(treedef, restored)
 
 
 def write_metrics(out: pathlib.Path, rows: list[dict]) -> None:
@@ -377,6 +402,7 @@ def run(cfg: TrainConfig, dsac: DSACConfig = DSACConfig(), loop_cfg: LoopConfig 
                   TimeElapsedColumn(), TextColumn("{task.fields[status]}"),
                   disable=not progress) as bar:
         task = bar.add_task("train", total=cfg.iterations, completed=start, status="compiling")
+        t_loop = time.perf_counter()
         for it in range(start, cfg.iterations):
             t = time.perf_counter()
             carry, m, _ = trainer.iterate(carry, jnp.int32(TRAIN))
@@ -388,14 +414,21 @@ def run(cfg: TrainConfig, dsac: DSACConfig = DSACConfig(), loop_cfg: LoopConfig 
             rows.append(row)
             bar.update(task, advance=1, status=f"grasp success {row['grasp_success_rate']:.2f}  "
                        f"reward {m['reward']:+.2f}  {row['env_steps_per_s']:.1f} env-steps/s")
-            if (it + 1) % cfg.checkpoint_every == 0 or it + 1 == cfg.iterations:
+            out_of_time = cfg.time_limit > 0 and time.perf_counter() - t_loop > cfg.time_limit
+            if (it + 1) % cfg.checkpoint_every == 0 or it + 1 == cfg.iterations or out_of_time:
                 save_checkpoint(out, carry)
                 write_metrics(out, rows)
-                plot_curve(out, rows)
+                if cfg.plot:
+                    plot_curve(out, rows)
+            if out_of_time:
+                bar.console.print(f"time limit {cfg.time_limit:.0f} s reached after iteration "
+                                  f"{it + 1}; continue with --resume")
+                break
     if not rows:
         raise ValueError(f"nothing to do: {out} already holds {start} >= --iterations "
                          f"{cfg.iterations} iterations")
-    summary = {"setup_and_compile_s": setup_s, "iterations": cfg.iterations}
+    summary = {"setup_s": setup_s, "iterations_done": int(carry.iteration),
+               "first_iteration_s (includes compile)": rows[0]["seconds"] if rows else None}
     if cfg.eval_rounds:
         t = time.perf_counter()
         summary["heldout"] = trainer.compare_heldout(carry, cfg.eval_rounds)
@@ -409,6 +442,8 @@ def _parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     for cls in (TrainConfig, DSACConfig, LoopConfig, EnvConfig):
         add_flags(p.add_argument_group(cls.__name__), cls)
+    p.add_argument("--replot", action="store_true",
+                   help="only redraw OUT/learning_curve.png from OUT/metrics.jsonl")
     return p
 
 
@@ -422,6 +457,14 @@ def main(argv=None) -> int:
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    if args.replot:
+        rows = read_metrics(pathlib.Path(cfgs[0].out))
+        if not rows:
+            print(f"error: no metrics in {cfgs[0].out}/{METRICS}", file=sys.stderr)
+            return 2
+        plot_curve(pathlib.Path(cfgs[0].out), rows)
+        print(f"wrote {cfgs[0].out}/{CURVE}")
+        return 0
     try:
         _, rows, summary = run(*cfgs)
     except (FileExistsError, FileNotFoundError, ValueError) as e:

@@ -1,0 +1,564 @@
+"""``python -m apeg_mjx.eval``: the paper's experiments (Sec. V) against the baselines.
+
+Methods, on the same simulator, grounding and grasp generator (``METHODS``):
+
+==================  ===================================  ===========================
+name                next view                            grasp choice
+==================  ===================================  ===========================
+apeg                joint occlusion-semantic (V_os)      the RL policy (argmax)
+joint_confidence    joint (V_os)                         most confident candidate
+breyer_nbv          occlusion only (V_occ)               most confident candidate
+random_nbv          a random candidate view              most confident candidate
+fixed_view          stays at the start view              most confident candidate
+scan6               6 fixed views fused before a grasp   most confident candidate
+==================  ===================================  ===========================
+
+Table II's ablations are rows of the same run: none = fixed_view, OVO = breyer_nbv,
+OVO + SVO = joint_confidence, OVO + SVO + G-RL = apeg.
+
+Protocol: for each clutter level, the cases in ``--cases DIR/<level>/`` (one object set per
+level, so one compile), every method and ``--rounds`` rounds (depth noise re-drawn each round)
+run as one batch of envs; an episode ends when a target was grasped or after half the objects
+as grasp attempts. Metrics per episode: TSR (target grasped), AGM (grasp attempts), GSR
+(successful / executed grasps), ACT (per-cycle compute time of active perception and grasp
+generation, measured on one env, plus the simulated motion time), and the initial target
+occlusion rate. Outputs go to ``--out`` atomically: ``episodes.csv``, ``table1.md``,
+``table2.md``, ``fig5_tsr_vs_occlusion.png``, ``fig4_outcomes.png``, ``timing.json``;
+finished (level, round) batches are not rerun after an interrupt. ``--record FILE.rrd`` writes
+a rerun recording of chosen episodes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import io
+import json
+import pathlib
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from apeg_mjx.config import add_flags, check_range, field, from_flags
+from apeg_mjx.dsac.agent import OBS_KEYS
+from apeg_mjx.env import INFEASIBLE, NO_GRASP, SUCCESS
+from apeg_mjx.io_utils import atomic_write_bytes, atomic_write_text
+
+METHODS = {  # name -> (next-view rule index into loop.NBV_MODES, grasp choice, scan)
+    "apeg": (0, "policy", False),
+    "joint_confidence": (0, "confidence", False),
+    "breyer_nbv": (1, "confidence", False),
+    "random_nbv": (2, "confidence", False),
+    "fixed_view": (3, "confidence", False),
+    "scan6": (3, "confidence", True),
+}
+TABLE1 = ("apeg", "breyer_nbv", "random_nbv", "fixed_view", "scan6")
+TABLE2 = (("none", "fixed_view"), ("OVO", "breyer_nbv"), ("OVO + SVO", "joint_confidence"),
+          ("OVO + SVO + G-RL", "apeg"))
+LEVELS = {"moderate": 20, "severe": 30}
+QUICK_LEVELS = {"moderate": 6, "severe": 8}
+SCAN_VIEWS = 6
+CASES_VERSION = 1
+DEFAULT_CASES = pathlib.Path("experiments") / "cases"  # in the checkout, versioned
+DEFAULT_POLICY = pathlib.Path(__file__).resolve().parent / "data" / "policy.msgpack"
+EPISODE_FIELDS = ("level", "round", "case", "method", "instruction", "keyword", "objects",
+                  "initial_occlusion", "target_success", "attempts", "grasps",
+                  "grasp_successes", "infeasible", "no_grasp", "motion_time_s", "compute_time_s",
+                  "act_s")
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    out: str = field("runs/eval", "folder for tables, episodes.csv and figures")
+    cases: str = field(str(DEFAULT_CASES), "folder with one sub-folder of case files per level "
+                       "(relative to the working directory)")
+    levels: tuple[str, ...] = field(("moderate", "severe"), "clutter levels to run")
+    methods: tuple[str, ...] = field(tuple(METHODS), "methods to run")
+    rounds: int = field(5, "rounds per case (depth noise re-drawn each round)")
+    policy: str = field(str(DEFAULT_POLICY), "actor parameters (train's policy.msgpack); "
+                        "'' = untrained initial parameters (for tests)")
+    quick: bool = field(False, "small scenes made on the fly, 2 cases, 1 round: minutes on a CPU")
+    max_geom_pairs: int = field(64, "MJX broadphase limit (0 = unlimited)")
+    noise_a: float = field(0.0005, "depth noise std at 0 m, m")
+    noise_b: float = field(0.0025, "depth noise std growth, 1/m (std = a + b z^2)")
+    record: str = field("", "write a rerun recording (.rrd) of chosen episodes to this file")
+    record_episodes: int = field(1, "episodes recorded per method in the first level and round")
+    seed: int = field(0, "noise and random-view seed")
+
+    def __post_init__(self):
+        for lv in self.levels:
+            if lv not in LEVELS:
+                raise ValueError(f"EvalConfig.levels: {lv!r} is not one of {tuple(LEVELS)}")
+        for m in self.methods:
+            if m not in METHODS:
+                raise ValueError(f"EvalConfig.methods: {m!r} is not one of {tuple(METHODS)}")
+        if not self.levels or not self.methods:
+            raise ValueError("EvalConfig: levels and methods must not be empty")
+        check_range("EvalConfig.rounds", self.rounds, 1, 100)
+        check_range("EvalConfig.record_episodes", self.record_episodes, 0, 64)
+        check_range("EvalConfig.max_geom_pairs", self.max_geom_pairs, 0, 4096)
+        if self.record and not self.record.endswith(".rrd"):
+            raise ValueError(f"EvalConfig.record={self.record!r} must end with .rrd")
+
+
+# --- cases -----------------------------------------------------------------------------------
+
+def make_cases(folder, level: str, count: int, seed: int, objects: int | None = None):
+    """``count`` case files of one object set at ``level`` in ``folder`` (atomic writes)."""
+    from apeg_mjx.scene_gen.case_file import write_case
+    from apeg_mjx.scene_gen.scene import SceneConfig, generate_scene
+
+    n = objects or LEVELS[level]
+    folder = pathlib.Path(folder)
+    first = generate_scene(SceneConfig(objects=n, seed=seed, clutter=level))
+    scenes = [first] + [generate_scene(SceneConfig(objects=n, seed=seed + k, clutter=level),
+                                       object_names=first.object_names)
+                        for k in range(1, count)]
+    for k, sc in enumerate(scenes):
+        write_case(sc, folder / f"case_{k:02d}.txt")
+    manifest = {"version": CASES_VERSION, "level": level, "objects": n, "count": count,
+                "seed": seed, "command": f"python -m apeg_mjx.eval --make-cases {folder.parent} "
+                f"--make-level {level} --make-count {count} --seed {seed}"}
+    atomic_write_text(folder / "manifest.json", json.dumps(manifest, indent=2) + "\n")
+    return scenes
+
+
+def load_cases(folder):
+    from apeg_mjx.scene_gen.case_file import read_case
+
+    folder = pathlib.Path(folder)
+    files = sorted(folder.glob("case_*.txt"))
+    if not files:
+        raise FileNotFoundError(f"no case files (case_*.txt) in {folder}; make them with "
+                                "python -m apeg_mjx.eval --make-cases DIR")
+    scenes = [read_case(f) for f in files]
+    names = scenes[0].object_names
+    for f, sc in zip(files, scenes):
+        if sc.object_names != names:
+            raise ValueError(f"{f}: its objects differ from {files[0].name}'s; the cases of one "
+                             "level share one object set (one compiled world)")
+    return scenes
+
+
+# --- metrics ---------------------------------------------------------------------------------
+
+def episode_metrics(outcomes, targets, motion_times, compute_time_s: float, max_attempts: int):
+    """One episode's metrics from its per-cycle log (stops at the first target or the limit).
+
+    ``outcomes`` env outcome codes per cycle, ``targets`` whether that cycle grasped a target,
+    ``motion_times`` simulated motion seconds per cycle; ``compute_time_s`` per cycle.
+    """
+    n = 0
+    success = False
+    for k in range(min(len(outcomes), max_attempts)):
+        n += 1
+        if targets[k]:
+            success = True
+            break
+    oc = np.asarray(outcomes[:n])
+    motion = float(np.sum(motion_times[:n]))
+    grasps = int(np.sum(oc != NO_GRASP))
+    return {"target_success": int(success), "attempts": n, "grasps": grasps,
+            "grasp_successes": int(np.sum(oc == SUCCESS)),
+            "infeasible": int(np.sum(oc == INFEASIBLE)), "no_grasp": int(np.sum(oc == NO_GRASP)),
+            "motion_time_s": motion, "compute_time_s": n * compute_time_s,
+            "act_s": motion + n * compute_time_s}
+
+
+def summarize(rows) -> dict:
+    """(level, method) -> TSR / AGM / GSR / ACT: mean and std over rounds."""
+    out = {}
+    keys = sorted({(r["level"], r["method"]) for r in rows})
+    for lv, m in keys:
+        sel = [r for r in rows if r["level"] == lv and r["method"] == m]
+        per_round = {}
+        for r in sel:
+            per_round.setdefault(int(r["round"]), []).append(r)
+
+        def stat(fn):
+            vals = [fn(v) for v in per_round.values()]
+            return float(np.mean(vals)), float(np.std(vals))
+
+        out[(lv, m)] = {
+            "TSR": stat(lambda v: np.mean([float(r["target_success"]) for r in v])),
+            "AGM": stat(lambda v: np.mean([float(r["attempts"]) for r in v])),
+            "GSR": stat(lambda v: sum(float(r["grasp_successes"]) for r in v)
+                        / max(sum(float(r["grasps"]) for r in v), 1)),
+            "ACT": stat(lambda v: np.mean([float(r["act_s"]) for r in v])),
+            "episodes": len(sel),
+        }
+    return out
+
+
+def _fmt(ms) -> str:
+    return f"{ms[0]:.3f} ± {ms[1]:.3f}"
+
+
+def table1_md(summary, levels, timing) -> str:
+    lines = ["# Table I: target success (TSR), grasp attempts (AGM), grasp success (GSR), "
+             "task time (ACT, s)", "",
+             "| method | level | TSR | AGM | GSR | ACT (s) | episodes |", "|---|---|---|---|---|---|---|"]
+    for m in TABLE1:
+        for lv in levels:
+            s = summary.get((lv, m))
+            if s:
+                lines.append(f"| {m} | {lv} | {_fmt(s['TSR'])} | {_fmt(s['AGM'])} | "
+                             f"{_fmt(s['GSR'])} | {_fmt(s['ACT'])} | {s['episodes']} |")
+    lines += ["", "Mean ± std over rounds. Per-cycle compute time (one env, this machine): "
+              + ", ".join(f"{k} {v * 1000:.1f} ms" for k, v in timing.items()), ""]
+    return "\n".join(lines)
+
+
+def table2_md(summary, levels) -> str:
+    lines = ["# Table II: ablations (TSR / AGM)", "", "| modules | method | " +
+             " | ".join(f"{lv} TSR | {lv} AGM" for lv in levels) + " |",
+             "|---|---|" + "---|---|" * len(levels)]
+    for label, m in TABLE2:
+        cells = []
+        for lv in levels:
+            s = summary.get((lv, m))
+            cells += [_fmt(s["TSR"]), _fmt(s["AGM"])] if s else ["-", "-"]
+        lines.append(f"| {label} | {m} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _png(fig) -> bytes:
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def figures(out: pathlib.Path, rows) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    methods = [m for m in METHODS if any(r["method"] == m for r in rows)]
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    bins = np.linspace(0, 1, 5)
+    for m in methods:
+        occ = np.array([float(r["initial_occlusion"]) for r in rows if r["method"] == m])
+        ok = np.array([float(r["target_success"]) for r in rows if r["method"] == m])
+        idx = np.clip(np.digitize(occ, bins) - 1, 0, len(bins) - 2)
+        xs, ys = [], []
+        for b in range(len(bins) - 1):
+            if np.any(idx == b):
+                xs.append(0.5 * (bins[b] + bins[b + 1]))
+                ys.append(ok[idx == b].mean())
+        ax.plot(xs, ys, "o-", label=m)
+    ax.set_xlabel("initial target occlusion rate")
+    ax.set_ylabel("TSR")
+    ax.set_ylim(-0.02, 1.02)
+    ax.legend(fontsize=7)
+    ax.set_title("Fig. 5: target success vs initial occlusion")
+    fig.tight_layout()
+    atomic_write_bytes(out / "fig5_tsr_vs_occlusion.png", _png(fig))
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    kinds = ("grasp_successes", "failed", "infeasible", "no_grasp")
+    bottom = np.zeros(len(methods))
+    for kind in kinds:
+        vals = []
+        for m in methods:
+            sel = [r for r in rows if r["method"] == m]
+            if kind == "failed":
+                v = sum(int(r["grasps"]) - int(r["grasp_successes"]) - int(r["infeasible"])
+                        for r in sel)
+            else:
+                v = sum(int(r[kind]) for r in sel)
+            vals.append(v / max(len(sel), 1))
+        ax.bar(methods, vals, bottom=bottom, label=kind.replace("_", " "))
+        bottom += np.array(vals)
+    ax.set_ylabel("cycles per episode")
+    ax.set_title("Fig. 4: grasp-cycle outcomes per episode")
+    ax.tick_params(axis="x", labelrotation=20, labelsize=8)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    atomic_write_bytes(out / "fig4_outcomes.png", _png(fig))
+
+
+# --- running ---------------------------------------------------------------------------------
+
+def load_policy(path: str, template):
+    from flax import serialization
+
+    p = pathlib.Path(path)
+    if not p.exists():
+        raise FileNotFoundError(f"policy file {p} does not exist (train writes OUT/policy.msgpack)")
+    try:
+        return serialization.from_bytes(template, p.read_bytes())
+    except Exception as e:
+        raise ValueError(f"{p} is not an actor checkpoint of this network ({e})") from e
+
+
+def scan_views(view_pos: np.ndarray, start: int, count: int = SCAN_VIEWS) -> np.ndarray:
+    """``count`` views spread over the view table by farthest-point selection from ``start``."""
+    chosen = [start]
+    d = np.linalg.norm(view_pos - view_pos[start], axis=1)
+    while len(chosen) < min(count, len(view_pos)):
+        nxt = int(np.argmax(d))
+        chosen.append(nxt)
+        d = np.minimum(d, np.linalg.norm(view_pos - view_pos[nxt], axis=1))
+    return np.asarray(chosen, np.int32)
+
+
+class LevelRunner:
+    """One clutter level: the world over its cases, the loop, and the compiled cycle."""
+
+    def __init__(self, scenes, cfg: EvalConfig, actor_params=None):
+        from apeg_mjx.assets.ur5e_robotiq import CameraConfig
+        from apeg_mjx.dsac.agent import DSAC
+        from apeg_mjx.loop import ClosedLoop
+        from apeg_mjx.world import build_world
+
+        cam = CameraConfig(noise_a=cfg.noise_a, noise_b=cfg.noise_b)
+        world = build_world(scenes[0], cam, max_geom_pairs=cfg.max_geom_pairs)
+        self.scenes, self.cfg = scenes, cfg
+        self.loop = ClosedLoop.build(world, scenes)
+        self.agent = DSAC()
+        self.scan = jnp.asarray(scan_views(np.asarray(self.loop.view_pos), self.loop.start_view))
+        self.max_attempts = max(len(scenes[0].object_names) // 2, 1)
+        self.actor = actor_params
+        self.cycle = jax.jit(self._cycle)
+        self.start = jax.jit(self._start)
+
+    def example_obs(self):
+        """One unbatched policy observation (to initialise or load actor parameters)."""
+        st, prop = self.start(jax.random.PRNGKey(0), jnp.zeros(1, jnp.int32),
+                              jnp.zeros(1, jnp.int32), jnp.zeros(1, bool))
+        return jax.tree_util.tree_map(lambda x: x[0], self.loop.policy_obs(prop))
+
+    def _propose(self, state, rng, nbv, scan):
+        single = self.loop.propose(state, rng, nbv)
+        multi = self.loop.propose_scan(state, self.scan)
+        return jax.tree_util.tree_map(lambda a, b: jnp.where(scan, b, a), single, multi)
+
+    def _start(self, rng, cases, nbv, scan):
+        keys = jax.random.split(rng, cases.shape[0])
+        st = jax.vmap(self.loop.env._reset_to)(keys, cases)
+        return st, jax.vmap(self._propose)(st, keys, nbv, scan)
+
+    def _cycle(self, actor, st, prop, rng, nbv, use_policy, scan):
+        obs = self.loop.policy_obs(prop)
+        logits = jax.vmap(lambda *x: self.agent.actor_net.apply(actor, *x))(
+            *(obs[k] for k in OBS_KEYS))
+        policy = jnp.argmax(jnp.where(prop.mask, logits, -jnp.inf), -1)
+        confident = jnp.argmax(jnp.where(prop.mask, prop.score, -jnp.inf), -1)
+        a = jnp.where(use_policy, policy, confident)
+        nxt = jax.vmap(self.loop.env.step)(st, jax.vmap(self.loop.action)(prop, a))
+        keys = jax.random.split(rng, st.reward.shape[0])
+        return nxt, jax.vmap(self._propose)(nxt, keys, nbv, scan), a
+
+    def timing(self) -> dict:
+        """Seconds per cycle of one env: active perception and grasp generation (+ policy)."""
+        st, _ = self.start(jax.random.PRNGKey(0), jnp.zeros(1, jnp.int32),
+                           jnp.zeros(1, jnp.int32), jnp.zeros(1, bool))
+        one = jax.tree_util.tree_map(lambda x: x[0], st)
+        perc = jax.jit(lambda s, r: self.loop.perceive(s, r)[1])
+        vol = jax.jit(lambda s, r: self.loop.perceive(s, r)[0])(one, jax.random.PRNGKey(0))
+
+        def grasp(s, v):
+            prop = self.loop.candidates(v["points"], v["valid"], s.obs.seg.reshape(-1),
+                                        self.loop.scores[s.info["scene"]], s.obs.cam_pos, 0)
+            batch = jax.tree_util.tree_map(lambda x: x[None], prop)
+            obs = self.loop.policy_obs(batch)
+            return self.agent.actor_net.apply(self.actor, *(obs[k][0] for k in OBS_KEYS))
+
+        grasp = jax.jit(grasp)
+        out = {}
+        for name, fn, args in (("active_perception", perc, (one, jax.random.PRNGKey(1))),
+                               ("grasp_generation", grasp, (one, vol))):
+            jax.block_until_ready(fn(*args))
+            t = time.perf_counter()
+            for _ in range(5):
+                jax.block_until_ready(fn(*args))
+            out[name] = (time.perf_counter() - t) / 5
+        return out
+
+
+def _read_rows(path: pathlib.Path) -> list[dict]:
+    if not path.exists():
+        return []
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _write_rows(path: pathlib.Path, rows) -> None:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=EPISODE_FIELDS)
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: r[k] for k in EPISODE_FIELDS})
+    atomic_write_text(path, buf.getvalue())
+
+
+def run_level(level: str, scenes, cfg: EvalConfig, runner: LevelRunner, done_rounds: set,
+              recorder=None, progress=None) -> list[dict]:
+    """Every method x every round not in ``done_rounds`` x every case: one batch of envs."""
+    from apeg_mjx.scene_gen.scene import target_occlusion
+
+    occlusion = [target_occlusion(sc) for sc in scenes]
+    timing = runner.timing_cache
+    methods = list(cfg.methods)
+    todo = [r for r in range(cfg.rounds) if r not in done_rounds]
+    if not todo:
+        return []
+    grid = np.array([(r, m, c) for r in todo for m in range(len(methods))
+                     for c in range(len(scenes))])
+    rounds, meth, cases = grid[:, 0], grid[:, 1], grid[:, 2]
+    nbv = jnp.asarray([METHODS[methods[m]][0] for m in meth], jnp.int32)
+    use_policy = jnp.asarray([METHODS[methods[m]][1] == "policy" for m in meth])
+    scan = jnp.asarray([METHODS[methods[m]][2] for m in meth])
+    scan_motion = _scan_motion(runner)
+    # Recorded: the first cases of every method in the first round run.
+    rec_meth = np.where(rounds == todo[0], meth, -1)
+    rng = jax.random.PRNGKey(cfg.seed)
+    # Each env's reset key differs (round, method, case), so its depth noise does too.
+    st, prop = runner.start(rng, jnp.asarray(cases, jnp.int32), nbv, scan)
+    logs = {"outcome": [], "target": [], "motion": []}
+    for k in range(runner.max_attempts):
+        if recorder is not None:
+            recorder.log_cycle(level, k, st, prop, methods, rec_meth, runner)
+        st, prop, a = runner.cycle(runner.actor, st, prop, jax.random.fold_in(rng, k + 1),
+                                   nbv, use_policy, scan)
+        info = jax.device_get(st.info)
+        logs["outcome"].append(info["outcome"])
+        logs["target"].append(np.asarray(jax.device_get(st.done)))
+        logs["motion"].append(info["motion_time"] + np.where(np.asarray(scan), scan_motion, 0))
+        if recorder is not None:
+            recorder.log_outcome(level, k, st, methods, rec_meth, a)
+        if progress is not None:
+            progress()
+    rows = []
+    for e in range(len(cases)):
+        m = methods[meth[e]]
+        # Gains are computed by the NBV methods only (random, fixed and scan need none).
+        compute = timing["grasp_generation"] + (
+            timing["active_perception"] if METHODS[m][0] in (0, 1) and not METHODS[m][2]
+            else 0.0)
+        em = episode_metrics([o[e] for o in logs["outcome"]], [t[e] for t in logs["target"]],
+                             [mt[e] for mt in logs["motion"]], compute, runner.max_attempts)
+        sc = scenes[cases[e]]
+        rows.append({"level": level, "round": int(rounds[e]), "case": int(cases[e]),
+                     "method": m, "instruction": sc.instruction, "keyword": sc.keyword,
+                     "objects": len(sc.object_names), "initial_occlusion": occlusion[cases[e]],
+                     **em})
+    return rows
+
+
+def _scan_motion(runner: LevelRunner) -> float:
+    """Seconds to visit the scan views in order at the UR5e speed limits."""
+    from apeg_mjx.assets.ur5e_robotiq import JOINT_SPEED_LIMIT
+
+    q = np.asarray(runner.loop.view_q)[np.asarray(runner.scan)]
+    return float(sum(np.max(np.abs(b - a) / JOINT_SPEED_LIMIT) for a, b in zip(q[:-1], q[1:])))
+
+
+def run(cfg: EvalConfig, progress: bool = True, actor_params=None) -> dict:
+    """The whole protocol (resumable); returns the summary."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    out = pathlib.Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    csv_path = out / "episodes.csv"
+    rows = _read_rows(csv_path)
+    timing_all = {}
+    tpath = out / "timing.json"
+    if tpath.exists():
+        timing_all = json.loads(tpath.read_text())
+    recorder = None
+    if cfg.record:
+        from apeg_mjx.recording import Recorder
+
+        recorder = Recorder(cfg.record, cfg.record_episodes)
+    levels = QUICK_LEVELS if cfg.quick else LEVELS
+    with Progress(TextColumn("[bold]eval {task.fields[level]}"), BarColumn(), MofNCompleteColumn(),
+                  TimeElapsedColumn(), disable=not progress) as bar:
+        for i, level in enumerate(cfg.levels):
+            done = {int(r["round"]) for r in rows if r["level"] == level}
+            if len(done) >= cfg.rounds:
+                continue  # finished before an interrupt: not rerun
+            if cfg.quick:
+                scenes = make_cases(out / "cases" / level, level, 2, cfg.seed + 7 * i,
+                                    levels[level])
+            else:
+                scenes = load_cases(pathlib.Path(cfg.cases) / level)
+            runner = LevelRunner(scenes, cfg)
+            if actor_params is None:
+                ex = runner.example_obs()
+                template = runner.agent.actor_net.init(jax.random.PRNGKey(0),
+                                                       *(ex[k] for k in OBS_KEYS))
+                use = cfg.policy and "apeg" in cfg.methods
+                runner.actor = load_policy(cfg.policy, template) if use else template
+            else:
+                runner.actor = actor_params
+            runner.timing_cache = runner.timing()
+            timing_all[level] = runner.timing_cache
+            atomic_write_text(tpath, json.dumps(timing_all, indent=2) + "\n")
+            task = bar.add_task("eval", total=runner.max_attempts, level=level)
+            rec = recorder if i == 0 else None
+            rows.extend(run_level(level, scenes, cfg, runner, done, rec,
+                                  lambda task=task: bar.update(task, advance=1)))
+            _write_rows(csv_path, rows)
+            if rec is not None:
+                rec.close()
+                recorder = None
+    if recorder is not None:  # nothing was left to run in the first level
+        recorder.close()
+    summary = summarize(rows)
+    levels_run = [lv for lv in cfg.levels if any(r["level"] == lv for r in rows)]
+    timing = {k: v for lv in levels_run for k, v in timing_all.get(lv, {}).items()}
+    atomic_write_text(out / "table1.md", table1_md(summary, levels_run, timing))
+    atomic_write_text(out / "table2.md", table2_md(summary, levels_run))
+    figures(out, rows)
+    return summary
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m apeg_mjx.eval", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_flags(p, EvalConfig)
+    g = p.add_argument_group("making new case files")
+    g.add_argument("--make-cases", metavar="DIR", help="write case files to DIR/<level>/ and exit")
+    g.add_argument("--make-level", choices=tuple(LEVELS), default="moderate")
+    g.add_argument("--make-count", type=int, default=10)
+    return p
+
+
+def main(argv=None) -> int:
+    import os
+
+    args = _parser().parse_args(argv)
+    cache = os.environ.get("APEG_MJX_JAX_CACHE", os.path.expanduser("~/.cache/apeg_mjx/jax"))
+    jax.config.update("jax_compilation_cache_dir", cache)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    try:
+        if args.make_cases:
+            if not 1 <= args.make_count <= 1000:
+                raise ValueError(f"--make-count={args.make_count} is outside [1, 1000]")
+            folder = pathlib.Path(args.make_cases) / args.make_level
+            make_cases(folder, args.make_level, args.make_count, args.seed)
+            print(f"wrote {args.make_count} cases to {folder}")
+            return 0
+        cfg = from_flags(EvalConfig, args)
+        summary = run(cfg)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    for (lv, m), s in summary.items():
+        print(f"{lv:>8} {m:>17}: TSR {_fmt(s['TSR'])}  AGM {_fmt(s['AGM'])}  GSR {_fmt(s['GSR'])}"
+              f"  ACT {_fmt(s['ACT'])} s  ({s['episodes']} episodes)")
+    print(f"wrote {cfg.out}/table1.md, table2.md, episodes.csv, figures")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,90 @@
+"""The evaluation: metrics against hand-computed values, every method on a short CPU run, the
+rerun recording read back with rerun's reader, resume skipping finished episodes."""
+
+import csv
+
+import pytest
+
+from apeg_mjx.env import FAILURE, INFEASIBLE, NO_GRASP, SUCCESS
+from apeg_mjx.eval import METHODS, EvalConfig, episode_metrics, main, run, summarize
+
+
+def test_episode_metrics_match_a_hand_made_log():
+    # failed grasp, wrong object lifted, infeasible, target lifted, (a cycle after the end)
+    m = episode_metrics([FAILURE, SUCCESS, INFEASIBLE, SUCCESS, SUCCESS],
+                        [False, False, False, True, True], [1.0, 2.0, 0.5, 3.0, 9.0],
+                        compute_time_s=0.1, max_attempts=10)
+    assert m == {"target_success": 1, "attempts": 4, "grasps": 4, "grasp_successes": 2,
+                 "infeasible": 1, "no_grasp": 0, "motion_time_s": 6.5,
+                 "compute_time_s": pytest.approx(0.4), "act_s": pytest.approx(6.9)}
+    # The attempt limit ends an episode without the target; a no-grasp cycle is not a grasp.
+    m = episode_metrics([NO_GRASP, FAILURE, SUCCESS], [False, False, True], [1, 1, 1], 0.0, 2)
+    assert (m["target_success"], m["attempts"], m["grasps"], m["no_grasp"]) == (0, 2, 1, 1)
+
+
+def test_summary_means_and_stds_over_rounds():
+    def row(r, ok, attempts, grasps, succ):
+        return {"level": "moderate", "method": "apeg", "round": r, "target_success": ok,
+                "attempts": attempts, "grasps": grasps, "grasp_successes": succ, "act_s": 10.0}
+
+    rows = [row(0, 1, 2, 2, 1), row(0, 0, 4, 4, 0), row(1, 1, 1, 1, 1), row(1, 1, 3, 2, 2)]
+    s = summarize(rows)[("moderate", "apeg")]
+    # round 0: TSR 0.5, AGM 3, GSR 1/6; round 1: TSR 1, AGM 2, GSR 3/3
+    assert s["TSR"] == pytest.approx((0.75, 0.25))
+    assert s["AGM"] == pytest.approx((2.5, 0.5))
+    assert s["GSR"] == pytest.approx(((1 / 6 + 1) / 2, (1 - 1 / 6) / 2))
+    assert s["episodes"] == 4
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval")
+    cfg = EvalConfig(out=str(out), quick=True, levels=("moderate",), rounds=1, policy="",
+                     record=str(out / "episodes.rrd"))
+    return out, cfg, run(cfg, progress=False)
+
+
+def test_every_method_runs_a_short_episode(quick_run):
+    out, _, summary = quick_run
+    with (out / "episodes.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert {r["method"] for r in rows} == set(METHODS)
+    assert len(rows) == 2 * len(METHODS)  # 2 cases per method
+    for r in rows:
+        assert 1 <= int(r["attempts"]) <= 3  # 6 objects: at most 3 attempts
+        assert 0.0 <= float(r["initial_occlusion"]) <= 1.0
+        assert float(r["act_s"]) >= float(r["motion_time_s"]) > 0
+    for name in ("table1.md", "table2.md", "fig5_tsr_vs_occlusion.png", "fig4_outcomes.png",
+                 "timing.json"):
+        assert (out / name).stat().st_size > 0
+    assert "| apeg | moderate |" in (out / "table1.md").read_text()
+    assert "OVO + SVO + G-RL" in (out / "table2.md").read_text()
+    assert all(("moderate", m) in summary for m in METHODS)
+
+
+def test_recording_reads_back_with_the_expected_entities(quick_run):
+    from rerun.chunk import RrdReader
+
+    out, _, _ = quick_run
+    paths = {str(c.entity_path) for c in RrdReader(str(out / "episodes.rrd")).stream()}
+    for method in METHODS:
+        base = f"/moderate/{method}/case0"
+        for leaf in ("camera", "camera/depth", "cloud", "volumes/occluded", "volumes/semantic",
+                     "views", "views/chosen", "robot", "objects", "instruction", "outcome"):
+            assert f"{base}/{leaf}" in paths, (base, leaf, sorted(paths)[:20])
+
+
+def test_resume_skips_finished_episodes(quick_run, capsys):
+    out, cfg, _ = quick_run
+    before = (out / "episodes.csv").read_text()
+    import dataclasses
+
+    run(dataclasses.replace(cfg, record=""), progress=False)  # nothing left to do: no rerun
+    assert (out / "episodes.csv").read_text() == before
+
+
+def test_bad_flags_are_clear_errors(capsys):
+    assert main(["--methods", "apeg", "magic"]) == 2
+    assert "'magic' is not one of" in capsys.readouterr().err
+    assert main(["--cases", "/nonexistent", "--levels", "moderate", "--out", "/tmp/x"]) == 2
+    assert "no case files" in capsys.readouterr().err
