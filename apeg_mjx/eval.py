@@ -46,7 +46,7 @@ import numpy as np
 from apeg_mjx.config import add_flags, check_range, field, from_flags
 from apeg_mjx.dsac.agent import OBS_KEYS
 from apeg_mjx.env import INFEASIBLE, NO_GRASP, SUCCESS
-from apeg_mjx.io_utils import atomic_write_bytes, atomic_write_text
+from apeg_mjx.io_utils import atomic_write_bytes, atomic_write_text, enable_jax_cache
 
 METHODS = {  # name -> (next-view rule index into loop.NBV_MODES, grasp choice, scan)
     "apeg": (0, "policy", False),
@@ -329,6 +329,8 @@ class LevelRunner:
         self.actor = actor_params
         self.cycle = jax.jit(self._cycle)
         self.start = jax.jit(self._start)
+        # One env's active perception (volumes, view, gains): timed, and shown in recordings.
+        self.perceive_one = jax.jit(self.loop.perceive)
 
     def example_obs(self):
         """One unbatched policy observation (to initialise or load actor parameters)."""
@@ -362,8 +364,9 @@ class LevelRunner:
         st, _ = self.start(jax.random.PRNGKey(0), jnp.zeros(1, jnp.int32),
                            jnp.zeros(1, jnp.int32), jnp.zeros(1, bool))
         one = jax.tree_util.tree_map(lambda x: x[0], st)
-        perc = jax.jit(lambda s, r: self.loop.perceive(s, r)[1])
-        vol = jax.jit(lambda s, r: self.loop.perceive(s, r)[0])(one, jax.random.PRNGKey(0))
+        # Timed on the static APeG path (one gain), as one method runs it.
+        perc = jax.jit(lambda s, r: self.loop.perceive(s, r)[1:])
+        vol = self.perceive_one(one, jax.random.PRNGKey(0), jnp.int32(0))[0]
 
         def grasp(s, v):
             prop = self.loop.candidates(v["points"], v["valid"], s.obs.seg.reshape(-1),
@@ -534,12 +537,8 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    import os
-
     args = _parser().parse_args(argv)
-    cache = os.environ.get("APEG_MJX_JAX_CACHE", os.path.expanduser("~/.cache/apeg_mjx/jax"))
-    jax.config.update("jax_compilation_cache_dir", cache)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    enable_jax_cache()
     try:
         if args.make_cases:
             if not 1 <= args.make_count <= 1000:

@@ -32,3 +32,13 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> pathlib.Path:
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> pathlib.Path:
     return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def enable_jax_cache() -> None:
+    """JAX's persistent compilation cache (MJX compiles take minutes): ``$APEG_MJX_JAX_CACHE``
+    or ``~/.cache/apeg_mjx/jax``. For the commands; tests set it in ``tests/conftest.py``."""
+    import jax
+
+    cache = os.environ.get("APEG_MJX_JAX_CACHE", os.path.expanduser("~/.cache/apeg_mjx/jax"))
+    jax.config.update("jax_compilation_cache_dir", cache)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)

@@ -35,7 +35,6 @@ class Recorder:
         # Written to a temp file, renamed on close: no half-written recording under the name.
         self.tmp = f"{path}.tmp"
         self.rec.save(self.tmp)
-        self._inspect = None
 
     def _chosen(self, methods, meth):
         """Env indices to record: the first ``per_method`` envs (cases) of every method."""
@@ -45,18 +44,8 @@ class Recorder:
             out.extend(int(i) for i in idx)
         return out
 
-    def _inspector(self, runner):
-        if self._inspect is None:
-            def inspect(state, rng, nbv):
-                vol, best, gains = runner.loop.perceive(state, rng, nbv)
-                return {k: vol[k] for k in ("points", "valid", "heatmap", "v_occ", "v_sem")}, \
-                    best, gains
-            self._inspect = jax.jit(inspect)
-        return self._inspect
-
     def log_cycle(self, level, k, st, prop, methods, meth, runner):
         rr = self.rr
-        inspect = self._inspector(runner)
         grid = runner.loop.grid
         centres = _voxel_centres(grid)
         view_pos = np.asarray(runner.loop.view_pos)
@@ -67,8 +56,8 @@ class Recorder:
             base = f"{level}/{methods[meth[e]]}/case{int(np.asarray(st.info['scene'])[e])}"
             one = jax.tree_util.tree_map(lambda x: x[e], st)
             p = jax.device_get(jax.tree_util.tree_map(lambda x: x[e], prop))
-            vol, best, gains = jax.device_get(inspect(one, jax.random.PRNGKey(k),
-                                                      jnp.int32(METHODS[methods[meth[e]]][0])))
+            vol, _, gains = jax.device_get(runner.perceive_one(
+                one, jax.random.PRNGKey(k), jnp.int32(METHODS[methods[meth[e]]][0])))
             self.rec.set_time("cycle", sequence=k)
             sc = runner.scenes[int(np.asarray(st.info["scene"])[e])]
             if k == 0:

@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
 import pathlib
 import sys
 import time
@@ -34,7 +33,7 @@ from apeg_mjx.config import add_flags, check_choice, check_range, field, from_fl
 from apeg_mjx.dsac import replay
 from apeg_mjx.dsac.agent import DSAC, AgentState, DSACConfig
 from apeg_mjx.env import INFEASIBLE, NO_GRASP, SUCCESS, EnvConfig, State
-from apeg_mjx.io_utils import atomic_write_bytes, atomic_write_text
+from apeg_mjx.io_utils import atomic_write_bytes, atomic_write_text, enable_jax_cache
 from apeg_mjx.loop import ClosedLoop, LoopConfig, Proposal
 
 CHECKPOINT, POLICY, METRICS, CURVE = ("checkpoint.msgpack", "policy.msgpack", "metrics.jsonl",
@@ -373,6 +372,19 @@ def plot_curve(out: pathlib.Path, rows: list[dict]) -> None:
 
 # --- run -------------------------------------------------------------------------------------
 
+_TRAINERS: dict = {}
+
+
+def _trainer(cfg, dsac, loop_cfg, env_cfg, record) -> Trainer:
+    """One Trainer (and its compiled functions) per configuration and process: a resumed or
+    repeated run in the same process reuses the compilation. ``record`` holds every setting
+    that shapes the computation."""
+    key = json.dumps(record, sort_keys=True)
+    if key not in _TRAINERS:
+        _TRAINERS.clear()  # one at a time: each holds its device arrays and executables
+        _TRAINERS[key] = Trainer(cfg, dsac, loop_cfg, env_cfg)
+    return _TRAINERS[key]
+
 def run(cfg: TrainConfig, dsac: DSACConfig = DSACConfig(), loop_cfg: LoopConfig = LoopConfig(),
         env_cfg: EnvConfig = EnvConfig(), progress: bool = True) -> tuple[Carry, list[dict], dict]:
     """Train (or resume) to ``cfg.iterations``; returns the final state and the metric rows."""
@@ -387,7 +399,7 @@ def run(cfg: TrainConfig, dsac: DSACConfig = DSACConfig(), loop_cfg: LoopConfig 
         raise FileExistsError(f"{out / CHECKPOINT} exists: pass --resume to continue that run, "
                               "or choose another --out")
     t0 = time.perf_counter()
-    trainer = Trainer(cfg, dsac, loop_cfg, env_cfg)
+    trainer = _trainer(cfg, dsac, loop_cfg, env_cfg, record)
     carry = trainer.init(jax.random.PRNGKey(cfg.seed))
     rows: list[dict] = []
     if cfg.resume:
@@ -449,9 +461,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
-    cache = os.environ.get("APEG_MJX_JAX_CACHE", os.path.expanduser("~/.cache/apeg_mjx/jax"))
-    jax.config.update("jax_compilation_cache_dir", cache)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    enable_jax_cache()
     try:
         cfgs = [from_flags(c, args) for c in (TrainConfig, DSACConfig, LoopConfig, EnvConfig)]
     except ValueError as e:

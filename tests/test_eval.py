@@ -39,7 +39,8 @@ def test_summary_means_and_stds_over_rounds():
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("eval")
-    cfg = EvalConfig(out=str(out), quick=True, levels=("moderate",), rounds=1, policy="",
+    # The shipped policy (the embedded default) drives apeg.
+    cfg = EvalConfig(out=str(out), quick=True, levels=("moderate",), rounds=1,
                      record=str(out / "episodes.rrd"))
     return out, cfg, run(cfg, progress=False)
 
@@ -83,8 +84,14 @@ def test_resume_skips_finished_episodes(quick_run, capsys):
     assert (out / "episodes.csv").read_text() == before
 
 
-def test_bad_flags_are_clear_errors(capsys):
+def test_bad_flags_are_clear_errors(capsys, tmp_path):
     assert main(["--methods", "apeg", "magic"]) == 2
     assert "'magic' is not one of" in capsys.readouterr().err
     assert main(["--cases", "/nonexistent", "--levels", "moderate", "--out", "/tmp/x"]) == 2
     assert "no case files" in capsys.readouterr().err
+    bad = tmp_path / "policy.msgpack"
+    bad.write_bytes(b"not a checkpoint")
+    from apeg_mjx.eval import load_policy
+
+    with pytest.raises(ValueError, match="policy.msgpack is not an actor checkpoint"):
+        load_policy(str(bad), {"params": {}})
