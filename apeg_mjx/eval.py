@@ -198,7 +198,7 @@ def _fmt(ms) -> str:
     return f"{ms[0]:.3f} ± {ms[1]:.3f}"
 
 
-def table1_md(summary, levels, timing) -> str:
+def table1_md(summary, levels, timing, policy_note: str = "") -> str:
     lines = ["# Table I: target success (TSR), grasp attempts (AGM), grasp success (GSR), "
              "task time (ACT, s)", "",
              "| method | level | TSR | AGM | GSR | ACT (s) | episodes |", "|---|---|---|---|---|---|---|"]
@@ -210,6 +210,8 @@ def table1_md(summary, levels, timing) -> str:
                              f"{_fmt(s['GSR'])} | {_fmt(s['ACT'])} | {s['episodes']} |")
     lines += ["", "Mean ± std over rounds. Per-cycle compute time (one env, this machine): "
               + ", ".join(f"{k} {v * 1000:.1f} ms" for k, v in timing.items()), ""]
+    if policy_note:
+        lines += [f"Policy of apeg: {policy_note}", ""]
     return "\n".join(lines)
 
 
@@ -519,10 +521,21 @@ def run(cfg: EvalConfig, progress: bool = True, actor_params=None) -> dict:
     summary = summarize(rows)
     levels_run = [lv for lv in cfg.levels if any(r["level"] == lv for r in rows)]
     timing = {k: v for lv in levels_run for k, v in timing_all.get(lv, {}).items()}
-    atomic_write_text(out / "table1.md", table1_md(summary, levels_run, timing))
+    atomic_write_text(out / "table1.md", table1_md(summary, levels_run, timing,
+                                                   _policy_note(cfg, actor_params)))
     atomic_write_text(out / "table2.md", table2_md(summary, levels_run))
     figures(out, rows)
     return summary
+
+
+def _policy_note(cfg: EvalConfig, actor_params) -> str:
+    if actor_params is not None:
+        return "parameters passed by the caller"
+    if not cfg.policy:
+        return "untrained initial parameters (--policy '')"
+    info = pathlib.Path(cfg.policy).with_suffix(".json")
+    status = json.loads(info.read_text()).get("status", "") if info.exists() else ""
+    return f"{cfg.policy}" + (f" ({status})" if status else "")
 
 
 def _parser() -> argparse.ArgumentParser:
