@@ -2,10 +2,12 @@
 
 import os
 
-# XLA's multi-threaded Eigen pool on the CPU can deadlock (every thread parked on a futex, no
-# progress) after compiling the large vmapped MJX programs here: seen twice on the 2-core CPU
-# (a train iteration, an eval cycle). Single-threaded Eigen avoids it (a known XLA CPU issue;
-# about 15 % slower). Set before JAX creates its CPU client; no effect on GPUs.
-_FLAG = "--xla_cpu_multi_thread_eigen=false"
-if _FLAG.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _FLAG).strip()
+# XLA's CPU runtime can deadlock (every thread parked on a futex, no progress) while running
+# the large vmapped MJX programs here: seen three times on the 2-core CPU (a train iteration,
+# eval cycles), also with single-threaded Eigen alone. Both flags below are the known
+# workarounds (XLA CPU issues with multi-threaded Eigen and the thunk runtime). Set before JAX
+# creates its CPU client; no effect on GPUs. Not yet proven sufficient.
+CPU_XLA_FLAGS = ("--xla_cpu_multi_thread_eigen=false", "--xla_cpu_use_thunk_runtime=false")
+for _flag in CPU_XLA_FLAGS:
+    if _flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _flag).strip()
