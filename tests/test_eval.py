@@ -36,13 +36,35 @@ def test_summary_means_and_stds_over_rounds():
     assert s["episodes"] == 4
 
 
+QUICK_TIMEOUT_S = 1200
+
+
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory):
+    """The quick evaluation of the moderate level with the shipped policy (the embedded
+    default), as the command runs it, in a subprocess: XLA's CPU runtime has deadlocked in this
+    program (all threads on futexes, see apeg_mjx/__init__.py), and a hung child is killed and
+    run once more (it is resumable) instead of hanging the suite; a second hang fails."""
+    import subprocess
+    import sys
+
     out = tmp_path_factory.mktemp("eval")
-    # The shipped policy (the embedded default) drives apeg.
-    cfg = EvalConfig(out=str(out), quick=True, levels=("moderate",), rounds=1,
-                     record=str(out / "episodes.rrd"))
-    return out, cfg, run(cfg, progress=False)
+    cmd = [sys.executable, "-m", "apeg_mjx.eval", "--quick", "--levels", "moderate",
+           "--rounds", "1", "--out", str(out), "--record", str(out / "episodes.rrd")]
+    for attempt in range(2):
+        try:
+            done = subprocess.run(cmd, capture_output=True, text=True, timeout=QUICK_TIMEOUT_S)
+            break
+        except subprocess.TimeoutExpired:
+            print(f"quick eval attempt {attempt + 1} exceeded {QUICK_TIMEOUT_S} s (XLA CPU hang?)",
+                  file=sys.stderr)
+    else:
+        pytest.fail(f"python -m apeg_mjx.eval --quick hung twice ({QUICK_TIMEOUT_S} s each)")
+    assert done.returncode == 0, done.stderr[-3000:]
+    cfg = EvalConfig(out=str(out), quick=True, levels=("moderate",), rounds=1)
+    with (out / "episodes.csv").open() as f:
+        summary = summarize(list(csv.DictReader(f)))
+    return out, cfg, summary
 
 
 def test_every_method_runs_a_short_episode(quick_run):
