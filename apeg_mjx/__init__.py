@@ -12,8 +12,3 @@ for _flag in CPU_XLA_FLAGS:
     if _flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _flag).strip()
 
-# The deadlock persisted with both flags while a second jitted program (the recorder's
-# perception) was dispatched next to the eval cycle; run CPU computations synchronously.
-import jax  # noqa: E402
-
-jax.config.update("jax_cpu_enable_async_dispatch", False)
