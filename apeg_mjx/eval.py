@@ -461,10 +461,8 @@ def run_level(level: str, scenes, cfg: EvalConfig, runner: LevelRunner, done_rou
 
 def _scan_motion(runner: LevelRunner) -> float:
     """Seconds to visit the scan views in order at the UR5e speed limits."""
-    from apeg_mjx.assets.ur5e_robotiq import JOINT_SPEED_LIMIT
-
-    q = np.asarray(runner.loop.view_q)[np.asarray(runner.scan)]
-    return float(sum(np.max(np.abs(b - a) / JOINT_SPEED_LIMIT) for a, b in zip(q[:-1], q[1:])))
+    q = runner.loop.view_q[runner.scan]
+    return float(runner.loop.env.motion_time(*q))
 
 
 def run(cfg: EvalConfig, progress: bool = True, actor_params=None) -> dict:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import jax
 
 from apeg_mjx import raycast
-from apeg_mjx.grounding import heatmap, target_region
+from apeg_mjx.grounding import heatmap
 
 MODES = ("joint", "occlusion", "random")
 
@@ -36,12 +36,6 @@ def next_best_view(rng, vol, view_pos, view_mat, rays_cam, grid: raycast.GridCon
     if mode == "random":
         best = jax.random.randint(rng, (), 0, view_pos.shape[0])
     return best, gains
-
-
-def target(vol, seg, object_scores, num_objects: int):
-    """The top-ranked visible object and its local cloud mask (for the grasp module)."""
-    return target_region(vol["points"], vol["valid"], seg.reshape(-1), object_scores,
-                         num_objects)
 
 
 def perception_step(rng, depth, seg, K, cam_pos, cam_mat, object_scores, view_pos, view_mat,

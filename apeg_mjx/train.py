@@ -130,7 +130,6 @@ class Trainer:
 
         self.cfg = cfg
         scenes = make_scenes(cfg, cfg.scenes + cfg.eval_scenes)
-        self.scenes = scenes
         world = build_world(scenes[0], max_geom_pairs=cfg.max_geom_pairs)
         self.loop = ClosedLoop.build(world, scenes, env_cfg, loop_cfg)
         self.agent = DSAC(dsac)

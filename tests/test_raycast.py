@@ -161,7 +161,8 @@ def test_metadata_grounder_is_graded(catalog):
 
 def test_perception_step_on_a_rendered_observation():
     """depth -> points round trip, heatmap, target region and v* from the pipeline."""
-    from apeg_mjx.perception import perception_step, target
+    from apeg_mjx.grounding import target_region
+    from apeg_mjx.perception import perception_step
 
     eye = np.array([0.0, 0.0, 0.5])
     boxes = [((0.0, -0.1, 0.04), (0.04, 0.04, 0.04)), ((0.0, 0.1, 0.04), (0.04, 0.04, 0.04))]
@@ -183,7 +184,8 @@ def test_perception_step_on_a_rendered_observation():
     back = np.asarray(vol["points"])[ok]
     np.testing.assert_allclose(back, pts[ok], atol=1e-4)  # depth -> world points inverts the camera
     assert int(best) == 0
-    obj, mask = target(vol, jnp.asarray(seg), jnp.asarray(scores), 2)
+    obj, mask = target_region(vol["points"], vol["valid"], jnp.asarray(seg).reshape(-1),
+                              jnp.asarray(scores), 2)
     assert int(obj) == 0 and np.all(np.asarray(vol["points"])[np.asarray(mask)][:, 1] < 0)
 
 
