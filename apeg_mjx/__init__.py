@@ -2,13 +2,14 @@
 
 import os
 
-# XLA's CPU runtime can deadlock (every thread parked on a futex, no progress) while running
-# the large vmapped MJX programs here: seen three times on the 2-core CPU (a train iteration,
-# eval cycles), also with single-threaded Eigen alone. Both flags below are the known
-# workarounds (XLA CPU issues with multi-threaded Eigen and the thunk runtime). Set before JAX
-# creates its CPU client; no effect on GPUs. Not yet proven sufficient.
-CPU_XLA_FLAGS = ("--xla_cpu_multi_thread_eigen=false", "--xla_cpu_use_thunk_runtime=false")
-for _flag in CPU_XLA_FLAGS:
-    if _flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
-        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _flag).strip()
-
+# XLA CPU deadlock, found with gdb on a hung eval (2-core CPU, jax 0.10.2): MJX's dense
+# Cholesky factorizations lower to LAPACK custom calls whose batched kernel (jaxlib's
+# ParallelBatchMap) schedules its slices on XLA's intra-op thread pool and then blocks a pool
+# thread until they finish. When the thunk executor runs as many such calls at once as the pool
+# has threads (the pool defaults to one thread per core: 2 here), every thread waits for work
+# that no thread is free to run. `tests/test_cpu_runtime.py` reproduces it with concurrent
+# batched Cholesky calls (4 of them hang a 2-thread pool). PJRT_NPROC sizes that pool; with 32
+# threads 64 concurrent calls still finish (measured), and the idle threads cost nothing on the
+# GPU, where the host pool runs no such kernels. Set before JAX creates its CPU client.
+CPU_INTRA_OP_THREADS = 32
+os.environ.setdefault("PJRT_NPROC", str(CPU_INTRA_OP_THREADS))

@@ -47,6 +47,8 @@ from apeg_mjx.config import add_flags, check_range, field, from_flags
 from apeg_mjx.dsac.agent import OBS_KEYS
 from apeg_mjx.env import INFEASIBLE, NO_GRASP, SUCCESS
 from apeg_mjx.io_utils import atomic_write_bytes, atomic_write_text, enable_jax_cache
+from apeg_mjx.sharding import (DistConfig, env_sharding, initialize, is_main_process, make_mesh,
+                               put, to_host)
 
 METHODS = {  # name -> (next-view rule index into loop.NBV_MODES, grasp choice, scan)
     "apeg": (0, "policy", False),
@@ -315,7 +317,7 @@ def scan_views(view_pos: np.ndarray, start: int, count: int = SCAN_VIEWS) -> np.
 class LevelRunner:
     """One clutter level: the world over its cases, the loop, and the compiled cycle."""
 
-    def __init__(self, scenes, cfg: EvalConfig, actor_params=None):
+    def __init__(self, scenes, cfg: EvalConfig, actor_params=None, mesh=None):
         from apeg_mjx.assets.ur5e_robotiq import CameraConfig
         from apeg_mjx.dsac.agent import DSAC
         from apeg_mjx.loop import ClosedLoop
@@ -329,8 +331,12 @@ class LevelRunner:
         self.scan = jnp.asarray(scan_views(np.asarray(self.loop.view_pos), self.loop.start_view))
         self.max_attempts = max(len(scenes[0].object_names) // 2, 1)
         self.actor = actor_params
-        self.cycle = jax.jit(self._cycle)
-        self.start = jax.jit(self._start)
+        # Episodes (the batch axis) are split over the mesh's devices.
+        self.mesh = mesh if mesh is not None else make_mesh(1)
+        E = env_sharding(self.mesh)
+        self.batch_sharding = E
+        self.cycle = jax.jit(self._cycle, out_shardings=(E, E, E))
+        self.start = jax.jit(self._start, out_shardings=(E, E))
         # One env's active perception (volumes, view, gains): timed, and shown in recordings.
         self.perceive_one = jax.jit(self.loop.perceive)
 
@@ -418,32 +424,40 @@ def run_level(level: str, scenes, cfg: EvalConfig, runner: LevelRunner, done_rou
         return []
     grid = np.array([(r, m, c) for r in todo for m in range(len(methods))
                      for c in range(len(scenes))])
+    n_real = len(grid)
+    # Padded with copies of the last episode to a multiple of the device count (dropped below;
+    # per-episode keys come from jax.random.split, whose first rows do not depend on the count).
+    n_dev = runner.mesh.devices.size
+    grid = np.concatenate([grid, np.repeat(grid[-1:], -n_real % n_dev, 0)])
     rounds, meth, cases = grid[:, 0], grid[:, 1], grid[:, 2]
-    nbv = jnp.asarray([METHODS[methods[m]][0] for m in meth], jnp.int32)
-    use_policy = jnp.asarray([METHODS[methods[m]][1] == "policy" for m in meth])
-    scan = jnp.asarray([METHODS[methods[m]][2] for m in meth])
+    nbv, use_policy, scan, cases_in = put((
+        np.asarray([METHODS[methods[m]][0] for m in meth], np.int32),
+        np.asarray([METHODS[methods[m]][1] == "policy" for m in meth]),
+        np.asarray([METHODS[methods[m]][2] for m in meth]),
+        np.asarray(cases, np.int32)), runner.batch_sharding)
     scan_motion = _scan_motion(runner)
     # Recorded: the first cases of every method in the first round run.
     rec_meth = np.where(rounds == todo[0], meth, -1)
+    rec_meth[n_real:] = -1
     rng = jax.random.PRNGKey(cfg.seed)
     # Each env's reset key differs (round, method, case), so its depth noise does too.
-    st, prop = runner.start(rng, jnp.asarray(cases, jnp.int32), nbv, scan)
+    st, prop = runner.start(rng, cases_in, nbv, scan)
     logs = {"outcome": [], "target": [], "motion": []}
     for k in range(runner.max_attempts):
         if recorder is not None:
             recorder.log_cycle(level, k, st, prop, methods, rec_meth, runner)
         st, prop, a = runner.cycle(runner.actor, st, prop, jax.random.fold_in(rng, k + 1),
                                    nbv, use_policy, scan)
-        info = jax.device_get(st.info)
+        info, done = to_host((st.info, st.done))
         logs["outcome"].append(info["outcome"])
-        logs["target"].append(np.asarray(jax.device_get(st.done)))
+        logs["target"].append(np.asarray(done))
         logs["motion"].append(info["motion_time"] + np.where(np.asarray(scan), scan_motion, 0))
         if recorder is not None:
             recorder.log_outcome(level, k, st, methods, rec_meth, a)
         if progress is not None:
             progress()
     rows = []
-    for e in range(len(cases)):
+    for e in range(n_real):
         m = methods[meth[e]]
         # Gains are computed by the NBV methods only (random, fixed and scan need none).
         compute = timing["grasp_generation"] + (
@@ -465,8 +479,10 @@ def _scan_motion(runner: LevelRunner) -> float:
     return float(runner.loop.env.motion_time(*q))
 
 
-def run(cfg: EvalConfig, progress: bool = True, actor_params=None) -> dict:
-    """The whole protocol (resumable); returns the summary."""
+def run(cfg: EvalConfig, progress: bool = True, actor_params=None,
+        dist: DistConfig = DistConfig()) -> dict:
+    """The whole protocol (resumable), episodes split over ``dist.devices``; returns the
+    summary. In a multi-host run every process computes its shards and process 0 writes."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     out = pathlib.Path(cfg.out)
@@ -478,6 +494,10 @@ def run(cfg: EvalConfig, progress: bool = True, actor_params=None) -> dict:
     if tpath.exists():
         timing_all = json.loads(tpath.read_text())
     recorder = None
+    mesh = make_mesh(dist.devices)
+    if cfg.record and jax.process_count() > 1:
+        raise ValueError("--record: recordings are written by a single-process run; drop "
+                         "--record or run on one host")
     if cfg.record:
         from apeg_mjx.recording import Recorder
 
@@ -494,7 +514,7 @@ def run(cfg: EvalConfig, progress: bool = True, actor_params=None) -> dict:
                                     levels[level])
             else:
                 scenes = load_cases(pathlib.Path(cfg.cases) / level)
-            runner = LevelRunner(scenes, cfg)
+            runner = LevelRunner(scenes, cfg, mesh=mesh)
             if actor_params is None:
                 ex = runner.example_obs()
                 template = runner.agent.actor_net.init(jax.random.PRNGKey(0),
@@ -505,18 +525,22 @@ def run(cfg: EvalConfig, progress: bool = True, actor_params=None) -> dict:
                 runner.actor = actor_params
             runner.timing_cache = runner.timing()
             timing_all[level] = runner.timing_cache
-            atomic_write_text(tpath, json.dumps(timing_all, indent=2) + "\n")
+            if is_main_process():
+                atomic_write_text(tpath, json.dumps(timing_all, indent=2) + "\n")
             task = bar.add_task("eval", total=runner.max_attempts, level=level)
             rec = recorder if i == 0 else None
             rows.extend(run_level(level, scenes, cfg, runner, done, rec,
                                   lambda task=task: bar.update(task, advance=1)))
-            _write_rows(csv_path, rows)
+            if is_main_process():
+                _write_rows(csv_path, rows)
             if rec is not None:
                 rec.close()
                 recorder = None
     if recorder is not None:  # nothing was left to run in the first level
         recorder.close()
     summary = summarize(rows)
+    if not is_main_process():
+        return summary
     levels_run = [lv for lv in cfg.levels if any(r["level"] == lv for r in rows)]
     timing = {k: v for lv in levels_run for k, v in timing_all.get(lv, {}).items()}
     atomic_write_text(out / "table1.md", table1_md(summary, levels_run, timing,
@@ -540,6 +564,7 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m apeg_mjx.eval", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     add_flags(p, EvalConfig)
+    add_flags(p.add_argument_group("devices and hosts"), DistConfig)
     g = p.add_argument_group("making new case files")
     g.add_argument("--make-cases", metavar="DIR", help="write case files to DIR/<level>/ and exit")
     g.add_argument("--make-level", choices=tuple(LEVELS), default="moderate")
@@ -559,7 +584,9 @@ def main(argv=None) -> int:
             print(f"wrote {args.make_count} cases to {folder}")
             return 0
         cfg = from_flags(EvalConfig, args)
-        summary = run(cfg)
+        dist = from_flags(DistConfig, args)
+        initialize(dist)
+        summary = run(cfg, dist=dist)
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

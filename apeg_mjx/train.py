@@ -35,6 +35,8 @@ from apeg_mjx.dsac.agent import DSAC, AgentState, DSACConfig
 from apeg_mjx.env import INFEASIBLE, NO_GRASP, SUCCESS, EnvConfig, State
 from apeg_mjx.io_utils import atomic_write_bytes, atomic_write_text, enable_jax_cache
 from apeg_mjx.loop import ClosedLoop, LoopConfig, Proposal
+from apeg_mjx.sharding import (DistConfig, check_divisible, env_sharding, initialize,
+                               is_main_process, make_mesh, put, replicated, to_host)
 
 CHECKPOINT, POLICY, METRICS, CURVE = ("checkpoint.msgpack", "policy.msgpack", "metrics.jsonl",
                                       "learning_curve.png")
@@ -125,10 +127,19 @@ class Trainer:
     """
 
     def __init__(self, cfg: TrainConfig, dsac: DSACConfig = DSACConfig(),
-                 loop_cfg: LoopConfig = LoopConfig(), env_cfg: EnvConfig = EnvConfig()):
+                 loop_cfg: LoopConfig = LoopConfig(), env_cfg: EnvConfig = EnvConfig(),
+                 mesh=None):
         from apeg_mjx.world import build_world
 
         self.cfg = cfg
+        # The env axis (envs, proposals, replay rows, SAC batches) is split over the mesh.
+        self.mesh = mesh if mesh is not None else make_mesh(1)
+        for name in ("num_envs", "replay_capacity", "batch_size"):
+            check_divisible(f"TrainConfig.{name}", getattr(cfg, name), self.mesh)
+        E, R = env_sharding(self.mesh), replicated(self.mesh)
+        self.batch_sharding = E
+        self.carry_sharding = Carry(env=E, prop=E, agent=R,
+                                    buffer=replay.ReplayBuffer(E, R, R), rng=R, iteration=R)
         scenes = make_scenes(cfg, cfg.scenes + cfg.eval_scenes)
         world = build_world(scenes[0], max_geom_pairs=cfg.max_geom_pairs)
         self.loop = ClosedLoop.build(world, scenes, env_cfg, loop_cfg)
@@ -136,9 +147,9 @@ class Trainer:
         env = self.loop.env
         self._step = jax.vmap(env.step)
         self._propose = jax.vmap(self.loop.propose)
-        self.iterate = jax.jit(self._iterate)
-        self.start = jax.jit(self._start)
-        self.init = jax.jit(self._init)
+        self.iterate = jax.jit(self._iterate, out_shardings=(self.carry_sharding, R, E))
+        self.start = jax.jit(self._start, out_shardings=(E, E))
+        self.init = jax.jit(self._init, out_shardings=self.carry_sharding)
 
     def _reset(self, rng, heldout):
         """Fresh episodes (B,) on random scenes of the training or the held-out part."""
@@ -195,7 +206,8 @@ class Trainer:
         buf = replay.add(c.buffer, trans, valid & training)
 
         def update(st, r):
-            batch = replay.sample(buf, r, cfg.batch_size)
+            batch = jax.lax.with_sharding_constraint(replay.sample(buf, r, cfg.batch_size),
+                                                     self.batch_sharding)
             batch = {**batch, "obs": self.loop.policy_obs(batch["obs"]),
                      "next_obs": self.loop.policy_obs(batch["next_obs"])}
             return self.agent.update(st, batch)
@@ -249,7 +261,7 @@ class Trainer:
                 n_cycles = np.zeros(self.cfg.num_envs, int)
                 for _ in range(self.cfg.max_attempts):
                     c, _, pe = self.iterate(c, jnp.int32(mode))
-                    pe = jax.device_get(pe)
+                    pe = to_host(pe)
                     grasps += int(np.sum(alive & (pe["outcome"] != NO_GRASP)))
                     succ += int(np.sum(alive & (pe["outcome"] == SUCCESS)))
                     n_cycles += alive
@@ -290,16 +302,21 @@ def _check_resume_config(out: pathlib.Path, record: dict) -> None:
 def _leaves_dict(tree) -> dict:
     """A pytree's leaves as {index: numpy array}: msgpack-able for any pytree (mjx.Data too)."""
     return {str(i): np.asarray(x) for i, x in enumerate(jax.tree_util.tree_leaves(
-        jax.device_get(tree)))}
+        to_host(tree)))}
 
 
 def save_checkpoint(out: pathlib.Path, carry: Carry) -> None:
-    atomic_write_bytes(out / CHECKPOINT, serialization.msgpack_serialize(_leaves_dict(carry)))
-    atomic_write_bytes(out / POLICY, serialization.to_bytes(jax.device_get(carry.agent.actor)))
+    """Gathered from every device (and host); written by process 0 only."""
+    leaves, actor = _leaves_dict(carry), to_host(carry.agent.actor)
+    if is_main_process():
+        atomic_write_bytes(out / CHECKPOINT, serialization.msgpack_serialize(leaves))
+        atomic_write_bytes(out / POLICY, serialization.to_bytes(actor))
 
 
-def load_checkpoint(out: pathlib.Path, template: Carry) -> Carry:
-    """The carry saved in OUT/checkpoint.msgpack; shapes and dtypes must match ``template``."""
+def load_checkpoint(out: pathlib.Path, template: Carry, shardings=None) -> Carry:
+    """The carry saved in OUT/checkpoint.msgpack; shapes and dtypes must match ``template``.
+    Placed with ``shardings`` (a prefix of the carry) when given: a checkpoint written on one
+    device count resumes on another."""
     path = out / CHECKPOINT
     if not path.exists():
         raise FileNotFoundError(f"--resume: no checkpoint at {path}")
@@ -317,8 +334,10 @@ def load_checkpoint(out: pathlib.Path, template: Carry) -> Carry:
         if x.shape != ref.shape or x.dtype != ref.dtype:
             raise ValueError(f"--resume: array {i} of {path} is {x.dtype}{list(x.shape)}, this "
                              f"configuration needs {ref.dtype}{list(ref.shape)}")
-        restored.append(jnp.asarray(x))
-    return jax.tree_util.tree_unflatten(treedef, restored)
+        restored.append(x)
+    tree = jax.tree_util.tree_unflatten(treedef, restored)
+    return put(tree, shardings) if shardings is not None else jax.tree_util.tree_map(
+        jnp.asarray, tree)
 
 
 def write_metrics(out: pathlib.Path, rows: list[dict]) -> None:
@@ -374,19 +393,21 @@ def plot_curve(out: pathlib.Path, rows: list[dict]) -> None:
 _TRAINERS: dict = {}
 
 
-def _trainer(cfg, dsac, loop_cfg, env_cfg, record) -> Trainer:
+def _trainer(cfg, dsac, loop_cfg, env_cfg, record, devices: int) -> Trainer:
     """One Trainer (and its compiled functions) per configuration and process: a resumed or
     repeated run in the same process reuses the compilation. ``record`` holds every setting
-    that shapes the computation."""
-    key = json.dumps(record, sort_keys=True)
+    that shapes the computation, ``devices`` the mesh size."""
+    key = json.dumps(record, sort_keys=True) + f"/devices={devices}"
     if key not in _TRAINERS:
         _TRAINERS.clear()  # one at a time: each holds its device arrays and executables
-        _TRAINERS[key] = Trainer(cfg, dsac, loop_cfg, env_cfg)
+        _TRAINERS[key] = Trainer(cfg, dsac, loop_cfg, env_cfg, make_mesh(devices))
     return _TRAINERS[key]
 
 def run(cfg: TrainConfig, dsac: DSACConfig = DSACConfig(), loop_cfg: LoopConfig = LoopConfig(),
-        env_cfg: EnvConfig = EnvConfig(), progress: bool = True) -> tuple[Carry, list[dict], dict]:
-    """Train (or resume) to ``cfg.iterations``; returns the final state and the metric rows."""
+        env_cfg: EnvConfig = EnvConfig(), progress: bool = True,
+        dist: DistConfig = DistConfig()) -> tuple[Carry, list[dict], dict]:
+    """Train (or resume) to ``cfg.iterations`` with the env axis over ``dist.devices``; returns
+    the final state and the metric rows."""
     from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
                                TimeElapsedColumn)
 
@@ -398,16 +419,16 @@ def run(cfg: TrainConfig, dsac: DSACConfig = DSACConfig(), loop_cfg: LoopConfig 
         raise FileExistsError(f"{out / CHECKPOINT} exists: pass --resume to continue that run, "
                               "or choose another --out")
     t0 = time.perf_counter()
-    trainer = _trainer(cfg, dsac, loop_cfg, env_cfg, record)
+    trainer = _trainer(cfg, dsac, loop_cfg, env_cfg, record, dist.devices)
     carry = trainer.init(jax.random.PRNGKey(cfg.seed))
     rows: list[dict] = []
     if cfg.resume:
-        carry = load_checkpoint(out, carry)
-        done = int(carry.iteration)
+        carry = load_checkpoint(out, carry, trainer.carry_sharding)
+        done = int(to_host(carry.iteration))
         rows = [r for r in read_metrics(out) if r["iteration"] <= done]
-    else:
+    elif is_main_process():
         atomic_write_text(out / "config.json", json.dumps(record, indent=2) + "\n")
-    start = int(carry.iteration)
+    start = int(to_host(carry.iteration))
     setup_s = time.perf_counter() - t0
     with Progress(TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(),
                   TimeElapsedColumn(), TextColumn("{task.fields[status]}"),
@@ -417,7 +438,7 @@ def run(cfg: TrainConfig, dsac: DSACConfig = DSACConfig(), loop_cfg: LoopConfig 
         for it in range(start, cfg.iterations):
             t = time.perf_counter()
             carry, m, _ = trainer.iterate(carry, jnp.int32(TRAIN))
-            m = {k: float(v) for k, v in jax.device_get(m).items()}
+            m = {k: float(v) for k, v in to_host(m).items()}
             dt = time.perf_counter() - t
             row = {"iteration": it + 1, **m, "seconds": dt,
                    "env_steps_per_s": cfg.num_envs / dt,
@@ -425,12 +446,14 @@ def run(cfg: TrainConfig, dsac: DSACConfig = DSACConfig(), loop_cfg: LoopConfig 
             rows.append(row)
             bar.update(task, advance=1, status=f"grasp success {row['grasp_success_rate']:.2f}  "
                        f"reward {m['reward']:+.2f}  {row['env_steps_per_s']:.1f} env-steps/s")
-            out_of_time = cfg.time_limit > 0 and time.perf_counter() - t_loop > cfg.time_limit
+            out_of_time = _agreed(cfg.time_limit > 0
+                                  and time.perf_counter() - t_loop > cfg.time_limit)
             if (it + 1) % cfg.checkpoint_every == 0 or it + 1 == cfg.iterations or out_of_time:
                 save_checkpoint(out, carry)
-                write_metrics(out, rows)
-                if cfg.plot:
-                    plot_curve(out, rows)
+                if is_main_process():
+                    write_metrics(out, rows)
+                    if cfg.plot:
+                        plot_curve(out, rows)
             if out_of_time:
                 bar.console.print(f"time limit {cfg.time_limit:.0f} s reached after iteration "
                                   f"{it + 1}; continue with --resume")
@@ -438,20 +461,31 @@ def run(cfg: TrainConfig, dsac: DSACConfig = DSACConfig(), loop_cfg: LoopConfig 
     if not rows:
         raise ValueError(f"nothing to do: {out} already holds {start} >= --iterations "
                          f"{cfg.iterations} iterations")
-    summary = {"setup_s": setup_s, "iterations_done": int(carry.iteration),
+    summary = {"setup_s": setup_s, "iterations_done": int(to_host(carry.iteration)),
+               "devices": int(trainer.mesh.devices.size), "processes": jax.process_count(),
                "first_iteration_s (includes compile)": rows[0]["seconds"] if rows else None}
     if cfg.eval_rounds:
         t = time.perf_counter()
         summary["heldout"] = trainer.compare_heldout(carry, cfg.eval_rounds)
         summary["heldout_seconds"] = time.perf_counter() - t
-    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    if is_main_process():
+        atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     return carry, rows, summary
+
+
+def _agreed(flag: bool) -> bool:
+    """Process 0's decision on every process (each measures its own clock)."""
+    if jax.process_count() == 1:
+        return flag
+    from jax.experimental import multihost_utils
+
+    return bool(multihost_utils.broadcast_one_to_all(np.asarray(flag)))
 
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m apeg_mjx.train", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    for cls in (TrainConfig, DSACConfig, LoopConfig, EnvConfig):
+    for cls in (TrainConfig, DSACConfig, LoopConfig, EnvConfig, DistConfig):
         add_flags(p.add_argument_group(cls.__name__), cls)
     p.add_argument("--replot", action="store_true",
                    help="only redraw OUT/learning_curve.png from OUT/metrics.jsonl")
@@ -463,6 +497,7 @@ def main(argv=None) -> int:
     enable_jax_cache()
     try:
         cfgs = [from_flags(c, args) for c in (TrainConfig, DSACConfig, LoopConfig, EnvConfig)]
+        dist = from_flags(DistConfig, args)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -475,7 +510,8 @@ def main(argv=None) -> int:
         print(f"wrote {cfgs[0].out}/{CURVE}")
         return 0
     try:
-        _, rows, summary = run(*cfgs)
+        initialize(dist)
+        _, rows, summary = run(*cfgs, dist=dist)
     except (FileExistsError, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

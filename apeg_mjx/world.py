@@ -21,6 +21,15 @@ from apeg_mjx.scene_gen.scene import COLLISION_GROUP, Scene, body_name, build_sp
 RAY_GEOMGROUP = tuple(int(g in (0, COLLISION_GROUP)) for g in range(6))
 
 
+# The MJX constraint solver's budget per physics step. Under vmap the Newton solver iterates
+# until the slowest env of the batch converges, and each iteration runs every line-search step
+# (a scan whose skipped steps still compute), so MuJoCo's defaults (100, 50), sized for one
+# accurate C simulation, make every env pay the worst env's 100 x 50. These values come from
+# experiments/bench_solver.py (grasp outcomes against the defaults; README, Benchmarks).
+SOLVER_ITERATIONS = 100
+LS_ITERATIONS = 50
+
+
 @dataclasses.dataclass(frozen=True)
 class World:
     """A compiled world and its index maps. Arrays are numpy; ``mx`` is the MJX model."""
@@ -45,11 +54,15 @@ class World:
 
 
 def build_world(scene: Scene, camera: robot.CameraConfig = robot.CameraConfig(),
-                catalog: Catalog | None = None, max_geom_pairs: int = 0) -> World:
+                catalog: Catalog | None = None, max_geom_pairs: int = 0,
+                solver_iterations: int = SOLVER_ITERATIONS,
+                ls_iterations: int = LS_ITERATIONS) -> World:
     """Scene + robot as MjModel and mjx.Model (collision primitives only, no visual meshes).
 
     ``max_geom_pairs`` > 0 adds MJX's custom numeric of that name (the broadphase keeps the
     closest pairs per collision group): the main lever on MJX step time in clutter.
+    ``solver_iterations`` / ``ls_iterations``: the constraint solver's budget per physics step
+    (see SOLVER_ITERATIONS).
     """
     from mujoco import mjx
 
@@ -58,6 +71,11 @@ def build_world(scene: Scene, camera: robot.CameraConfig = robot.CameraConfig(),
     robot.attach_robot(spec, camera)
     if max_geom_pairs:
         spec.add_numeric(name="max_geom_pairs", data=[float(max_geom_pairs)])
+    if solver_iterations < 1 or ls_iterations < 1:
+        raise ValueError(f"solver budget: iterations={solver_iterations} and ls_iterations="
+                         f"{ls_iterations} must both be >= 1")
+    spec.option.iterations = solver_iterations
+    spec.option.ls_iterations = ls_iterations
     model = spec.compile()
     n = len(scene.object_names)
     bodies = np.array([model.body(body_name(i)).id for i in range(n)])

@@ -3,11 +3,9 @@
 import os
 import pathlib
 
-# Before JAX starts its CPU client (apeg_mjx/__init__.py explains the flags).
-for _flag in ("--xla_cpu_multi_thread_eigen=false", "--xla_cpu_use_thunk_runtime=false"):
-    if _flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
-        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _flag).strip()
-
+# Before JAX starts its CPU client: the package sets the CPU thread pool size (its __init__
+# explains the deadlock that avoids).
+import apeg_mjx  # noqa: E402,F401
 import pytest  # noqa: E402
 
 # JAX's persistent compilation cache: MJX compiles take 15-60 s on a CPU; reuse them across runs.

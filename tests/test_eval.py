@@ -36,16 +36,14 @@ def test_summary_means_and_stds_over_rounds():
     assert s["episodes"] == 4
 
 
-QUICK_TIMEOUT_S = 900
+QUICK_TIMEOUT_S = 1200  # 548 s measured on the 2-core CPU, compilation included
 
 
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory):
     """The quick evaluation of the moderate level with the shipped policy (the embedded
-    default), as the command runs it, in a subprocess with a timeout. Known open problem: on
-    the 2-core CPU, XLA's runtime has deadlocked while executing this program (all threads on
-    futexes, 0 % CPU; apeg_mjx/__init__.py). A hang is reported as an XFAIL with that reason,
-    visible in the summary, instead of hanging the suite; a run that finishes is checked."""
+    default), run as the command, in a subprocess: a hang (the XLA CPU deadlock that
+    apeg_mjx/__init__.py explains and avoids) fails the test instead of stalling the suite."""
     import subprocess
     import sys
 
@@ -54,9 +52,9 @@ def quick_run(tmp_path_factory):
            "--rounds", "1", "--out", str(out), "--record", str(out / "episodes.rrd")]
     try:
         done = subprocess.run(cmd, capture_output=True, text=True, timeout=QUICK_TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        pytest.xfail(f"known XLA CPU runtime deadlock: the quick evaluation hung for "
-                     f"{QUICK_TIMEOUT_S} s (open problem, see apeg_mjx/__init__.py)")
+    except subprocess.TimeoutExpired as e:
+        pytest.fail(f"the quick evaluation did not finish in {QUICK_TIMEOUT_S} s; its last "
+                    f"output: {(e.stderr or b'')[-2000:]!r}")
     assert done.returncode == 0, done.stderr[-3000:]
     cfg = EvalConfig(out=str(out), quick=True, levels=("moderate",), rounds=1)
     with (out / "episodes.csv").open() as f:

@@ -13,11 +13,10 @@ import pytest
 
 from apeg_mjx.assets.ur5e_robotiq import FINGER_STROKE
 from apeg_mjx.env import SUCCESS
-from apeg_mjx.scene_gen.scene import Scene, SceneConfig, generate_scene
+from apeg_mjx.scene_gen.scene import isolated_scenes
 
 SEEDS = 10
 OBJECTS = ("block_red", "can_soda")
-PARKED = [4.0, 4.0, 0.05, 1.0, 0.0, 0.0, 0.0]  # far off the workspace, out of every view
 
 
 @pytest.fixture(scope="module")
@@ -25,15 +24,7 @@ def isolated_run():
     from apeg_mjx.loop import ClosedLoop
     from apeg_mjx.world import build_world
 
-    scenes = []
-    for i, name in enumerate(OBJECTS):
-        for s in range(SEEDS):
-            alone = generate_scene(SceneConfig(seed=s, settle_seconds=0.5, workspace_size=0.3),
-                                   object_names=(name,))
-            poses = np.array([PARKED, PARKED], float)
-            poses[i] = alone.poses[0]
-            scenes.append(Scene(f"Give me the {alone.keyword}", alone.keyword, OBJECTS, poses,
-                                (i,)))
+    scenes = isolated_scenes(OBJECTS, SEEDS)
     world = build_world(scenes[0])
     loop = ClosedLoop.build(world, scenes)
     n = len(scenes)

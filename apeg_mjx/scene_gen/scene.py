@@ -416,6 +416,26 @@ def generate_scene(cfg: SceneConfig, catalog: Catalog | None = None,
     return dataclasses.replace(scene, poses=poses)
 
 
+PARKED_POSE = (4.0, 4.0, 0.05, 1.0, 0.0, 0.0, 0.0)  # world xyz + wxyz: off the table, unseen
+
+
+def isolated_scenes(object_names: tuple[str, ...], seeds: int,
+                    catalog: Catalog | None = None) -> list[Scene]:
+    """For each object and seed, a scene of the whole set with only that object on the table
+    (dropped and settled alone in a 30 cm workspace) and the others parked off the table: one
+    object set, so the scenes batch in one compiled MJX model. Ordered object-major."""
+    scenes = []
+    for i, name in enumerate(object_names):
+        for s in range(seeds):
+            alone = generate_scene(SceneConfig(seed=s, settle_seconds=0.5, workspace_size=0.3),
+                                   catalog, object_names=(name,))
+            poses = np.tile(np.asarray(PARKED_POSE, float), (len(object_names), 1))
+            poses[i] = alone.poses[0]
+            scenes.append(Scene(f"Give me the {alone.keyword}", alone.keyword, object_names,
+                                poses, (i,)))
+    return scenes
+
+
 def target_occlusion(scene: Scene, catalog: Catalog | None = None,
                      eye=(0.0, 0.0, 0.8), samples_per_target: int = 300) -> float:
     """Occlusion rate of the instruction's targets seen from ``eye`` (world, m), in [0, 1].
