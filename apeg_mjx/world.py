@@ -23,11 +23,14 @@ RAY_GEOMGROUP = tuple(int(g in (0, COLLISION_GROUP)) for g in range(6))
 
 # The MJX constraint solver's budget per physics step. Under vmap the Newton solver iterates
 # until the slowest env of the batch converges, and each iteration runs every line-search step
-# (a scan whose skipped steps still compute), so MuJoCo's defaults (100, 50), sized for one
-# accurate C simulation, make every env pay the worst env's 100 x 50. These values come from
-# experiments/bench_solver.py (grasp outcomes against the defaults; README, Benchmarks).
-SOLVER_ITERATIONS = 100
-LS_ITERATIONS = 50
+# (a scan whose skipped steps still compute), so with MuJoCo's defaults (100, 50), sized for one
+# accurate float64 C simulation, one env whose contacts do not converge (float32 rarely meets
+# the 1e-8 tolerance in deep contact) makes every step of the whole batch cost 100 x 50
+# line-search evaluations: a quick CPU evaluation cycle then ran for over 25 minutes instead of
+# about one. (10, 6) bounds that at 60; on the isolated-object grasps of
+# experiments/bench_solver.py it lifts the same objects as (100, 50) (README, Benchmarks).
+SOLVER_ITERATIONS = 10
+LS_ITERATIONS = 6
 
 
 @dataclasses.dataclass(frozen=True)
