@@ -42,3 +42,15 @@ def enable_jax_cache() -> None:
     cache = os.environ.get("APEG_MJX_JAX_CACHE", os.path.expanduser("~/.cache/apeg_mjx/jax"))
     jax.config.update("jax_compilation_cache_dir", cache)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+def write_benchmark_json(path: str | os.PathLike, rows: list[dict]) -> pathlib.Path:
+    """A benchmark's rows with the device, host and JAX version they were measured on."""
+    import json
+    import platform
+
+    import jax
+
+    return atomic_write_text(path, json.dumps(
+        {"device": jax.devices()[0].device_kind, "host": platform.node(),
+         "jax": jax.__version__, "rows": rows}, indent=2) + "\n")

@@ -18,9 +18,7 @@ with seconds per batched grasp (compiled; median of ``--reps`` calls).
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import platform
 import time
 
 import jax
@@ -30,7 +28,7 @@ from rich.console import Console
 from rich.table import Table
 
 from apeg_mjx.env import FAILURE, INFEASIBLE, SUCCESS
-from apeg_mjx.io_utils import atomic_write_text
+from apeg_mjx.io_utils import write_benchmark_json
 from apeg_mjx.scene_gen.scene import Scene, SceneConfig, generate_scene, isolated_scenes
 
 console = Console(width=int(os.environ.get("COLUMNS", 160)))
@@ -144,9 +142,7 @@ def main(argv=None):
                   f"{rows[0]['clutter_grasp_s'] / r['clutter_grasp_s']:.1f}x (clutter)")
     console.print(t)
     if args.json:
-        atomic_write_text(args.json, json.dumps(
-            {"device": jax.devices()[0].device_kind, "host": platform.node(),
-             "jax": jax.__version__, "rows": rows}, indent=2) + "\n")
+        write_benchmark_json(args.json, rows)
 
 
 if __name__ == "__main__":

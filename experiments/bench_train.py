@@ -1,0 +1,94 @@
+"""Training throughput against batch size and device count: where one card saturates, and how
+far sharding over several devices scales.
+
+For each (devices, num_envs): the compiled training iteration (``Trainer.iterate``: every env's
+grasp-observe cycle, replay insert, SAC updates) timed over ``--reps`` iterations after the
+first (compile) one. Printed: env-steps/s (= grasp cycles/s), its ratio to the first row's
+per-env rate scaled to the batch (1.0 = linear scaling), and for several devices the scaling
+efficiency against one device at the same per-device batch.
+
+    python experiments/bench_train.py --num-envs 2 4                      # CPU
+    python experiments/bench_train.py --num-envs 64 256 1024 2048         # one GPU
+    python experiments/bench_train.py --devices 1 2 4 --per-device 256    # several GPUs
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+from rich.console import Console
+from rich.table import Table
+
+from apeg_mjx.io_utils import write_benchmark_json
+from apeg_mjx.sharding import make_mesh
+from apeg_mjx.train import TRAIN, Trainer, TrainConfig
+
+console = Console(width=int(os.environ.get("COLUMNS", 160)))
+
+
+def time_iterations(num_envs: int, devices: int, objects: int, updates: int, reps: int) -> dict:
+    cfg = TrainConfig(num_envs=num_envs, objects=objects, scenes=8, eval_scenes=1,
+                      updates_per_iteration=updates, batch_size=max(32, num_envs),
+                      replay_capacity=max(2048, 4 * num_envs), warmup_iterations=1,
+                      out="/dev/null")
+    trainer = Trainer(cfg, mesh=make_mesh(devices))
+    t0 = time.perf_counter()
+    carry = jax.block_until_ready(trainer.init(jax.random.PRNGKey(0)))
+    carry, m, _ = jax.block_until_ready(trainer.iterate(carry, jnp.int32(TRAIN)))
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        carry, m, _ = trainer.iterate(carry, jnp.int32(TRAIN))
+    jax.block_until_ready(carry)
+    sec = (time.perf_counter() - t0) / reps
+    return {"devices": devices, "num_envs": num_envs, "objects": objects,
+            "updates_per_iteration": updates, "first_iteration_s": first,
+            "iteration_s": sec, "env_steps_per_s": num_envs / sec}
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--num-envs", type=int, nargs="+", default=[2, 4],
+                   help="total envs per run (one device); ignored with --per-device")
+    p.add_argument("--devices", type=int, nargs="+", default=[1])
+    p.add_argument("--per-device", type=int, default=0,
+                   help="envs per device: runs devices x per-device envs for each --devices")
+    p.add_argument("--objects", type=int, default=6)
+    p.add_argument("--updates", type=int, default=2, help="SAC updates per iteration")
+    p.add_argument("--reps", type=int, default=3)
+    p.add_argument("--json", default=None)
+    args = p.parse_args(argv)
+    if any(n < 1 for n in args.num_envs + args.devices) or args.per_device < 0:
+        p.error("--num-envs, --devices must be >= 1 and --per-device >= 0")
+    if max(args.devices) > jax.device_count():
+        p.error(f"--devices {max(args.devices)}: only {jax.device_count()} devices visible")
+    runs = ([(d, d * args.per_device) for d in args.devices] if args.per_device
+            else [(args.devices[0], n) for n in args.num_envs])
+    rows = []
+    for d, n in runs:
+        rows.append(time_iterations(n, d, args.objects, args.updates, args.reps))
+        console.print(rows[-1])
+    base = rows[0]
+    t = Table(title=f"train iteration throughput, {jax.devices()[0].device_kind}, "
+                    f"{args.objects} objects, {args.updates} updates/iteration")
+    for col in ("devices", "envs", "first iteration s", "iteration s", "env-steps/s",
+                "vs linear from row 1", "scaling efficiency"):
+        t.add_column(col, justify="right")
+    for r in rows:
+        linear = base["env_steps_per_s"] * r["num_envs"] / base["num_envs"]
+        eff = (r["env_steps_per_s"] / (base["env_steps_per_s"] * r["devices"] / base["devices"])
+               if args.per_device else float("nan"))
+        t.add_row(str(r["devices"]), str(r["num_envs"]), f"{r['first_iteration_s']:.1f}",
+                  f"{r['iteration_s']:.2f}", f"{r['env_steps_per_s']:.1f}",
+                  f"{r['env_steps_per_s'] / linear:.2f}", f"{eff:.2f}")
+    console.print(t)
+    if args.json:
+        write_benchmark_json(args.json, rows)
+
+
+if __name__ == "__main__":
+    main()
