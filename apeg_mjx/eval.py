@@ -340,10 +340,17 @@ class LevelRunner:
         # One env's active perception (volumes, view, gains): timed, and shown in recordings.
         self.perceive_one = jax.jit(self.loop.perceive)
 
+    def _start_case0(self):
+        """Episodes on case 0, one per device (the batch must split over the mesh); callers
+        use the first."""
+        n = self.mesh.devices.size
+        return self.start(jax.random.PRNGKey(0), *put(
+            (np.zeros(n, np.int32), np.zeros(n, np.int32), np.zeros(n, bool)),
+            self.batch_sharding))
+
     def example_obs(self):
         """One unbatched policy observation (to initialise or load actor parameters)."""
-        st, prop = self.start(jax.random.PRNGKey(0), jnp.zeros(1, jnp.int32),
-                              jnp.zeros(1, jnp.int32), jnp.zeros(1, bool))
+        st, prop = self._start_case0()
         return jax.tree_util.tree_map(lambda x: x[0], self.loop.policy_obs(prop))
 
     def _propose(self, state, rng, nbv, scan):
@@ -369,8 +376,7 @@ class LevelRunner:
 
     def timing(self) -> dict:
         """Seconds per cycle of one env: active perception and grasp generation (+ policy)."""
-        st, _ = self.start(jax.random.PRNGKey(0), jnp.zeros(1, jnp.int32),
-                           jnp.zeros(1, jnp.int32), jnp.zeros(1, bool))
+        st, _ = self._start_case0()
         one = jax.tree_util.tree_map(lambda x: x[0], st)
         # Timed on the static APeG path (one gain), as one method runs it.
         perc = jax.jit(lambda s, r: self.loop.perceive(s, r)[1:])

@@ -52,6 +52,13 @@ qpos = carry.env.data.qpos
     "qpos": np.asarray(qpos).tolist()}))
 (out / "agent.msgpack").write_bytes(serialization.to_bytes(jax.device_get(carry.agent)))
 np.savez(out / "eval_start.npz", **eval_start(out / "cases", devices=2))
+# The single-episode helpers (actor template, timing) also start one episode per device.
+from apeg_mjx.eval import QUICK_LEVELS, EvalConfig, LevelRunner, make_cases
+from apeg_mjx.sharding import make_mesh
+runner = LevelRunner(make_cases(out / "cases", "moderate", 2, 0, QUICK_LEVELS["moderate"]),
+                     EvalConfig(quick=True, policy=""), mesh=make_mesh(2))
+obs = runner.example_obs()
+(out / "example_obs.json").write_text(json.dumps({k: list(v.shape) for k, v in obs.items()}))
 """
 
 
@@ -122,6 +129,8 @@ def test_sharded_training_matches_one_device(sharded, tmp_path):
 
 def test_sharded_eval_episodes_match_one_device(sharded):
     ref = eval_start(sharded / "cases_ref", devices=1)
+    shapes = json.loads((sharded / "example_obs.json").read_text())
+    assert shapes["mask"] == [ref["mask"].shape[1]]  # one unbatched observation, K candidates
     got = dict(np.load(sharded / "eval_start.npz"))
     np.testing.assert_array_equal(got["mask"], ref["mask"])
     np.testing.assert_array_equal(got["view"], ref["view"])
