@@ -89,13 +89,16 @@ def replicated(mesh: Mesh) -> NamedSharding:
 
 
 def put(tree, shardings):
-    """Host values (numpy or jax arrays, same on every process) placed with ``shardings`` (a
-    pytree prefix of ``tree``); works across hosts, where each process fills its own shards."""
+    """Host values (numpy or jax arrays, same on every process) placed with ``shardings`` (one
+    sharding, or a pytree prefix of ``tree`` whose leaves are shardings); works across hosts,
+    where each process fills its own shards."""
     def one(x, s):
         x = np.asarray(x)
         return jax.make_array_from_callback(x.shape, s, lambda idx: x[idx])
 
-    return jax.tree_util.tree_map(one, tree, _broadcast_prefix(shardings, tree))
+    return jax.tree_util.tree_map(
+        lambda s, sub: jax.tree_util.tree_map(lambda x: one(x, s), sub), shardings, tree,
+        is_leaf=lambda s: isinstance(s, jax.sharding.Sharding))
 
 
 def to_host(tree):
@@ -112,15 +115,3 @@ def is_main_process() -> bool:
     """The process that writes files (process 0)."""
     return jax.process_index() == 0
 
-
-def _broadcast_prefix(prefix, tree):
-    """``prefix`` (a pytree whose leaves are shardings) expanded to one sharding per leaf of
-    ``tree``."""
-    leaves = jax.tree_util.tree_leaves(tree)
-    if isinstance(prefix, jax.sharding.Sharding):
-        return jax.tree_util.tree_map(lambda _: prefix, tree)
-    flat = []
-    jax.tree_util.tree_map(lambda s, sub: flat.extend([s] * len(jax.tree_util.tree_leaves(sub))),
-                           prefix, tree, is_leaf=lambda s: isinstance(s, jax.sharding.Sharding))
-    assert len(flat) == len(leaves)
-    return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(tree), flat)
