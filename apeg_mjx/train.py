@@ -313,10 +313,10 @@ def save_checkpoint(out: pathlib.Path, carry: Carry) -> None:
         atomic_write_bytes(out / POLICY, serialization.to_bytes(actor))
 
 
-def load_checkpoint(out: pathlib.Path, template: Carry, shardings=None) -> Carry:
+def load_checkpoint(out: pathlib.Path, template: Carry, shardings) -> Carry:
     """The carry saved in OUT/checkpoint.msgpack; shapes and dtypes must match ``template``.
-    Placed with ``shardings`` (a prefix of the carry) when given: a checkpoint written on one
-    device count resumes on another."""
+    Placed with ``shardings`` (a prefix of the carry): a checkpoint written on one device count
+    resumes on another."""
     path = out / CHECKPOINT
     if not path.exists():
         raise FileNotFoundError(f"--resume: no checkpoint at {path}")
@@ -335,9 +335,7 @@ def load_checkpoint(out: pathlib.Path, template: Carry, shardings=None) -> Carry
             raise ValueError(f"--resume: array {i} of {path} is {x.dtype}{list(x.shape)}, this "
                              f"configuration needs {ref.dtype}{list(ref.shape)}")
         restored.append(x)
-    tree = jax.tree_util.tree_unflatten(treedef, restored)
-    return put(tree, shardings) if shardings is not None else jax.tree_util.tree_map(
-        jnp.asarray, tree)
+    return put(jax.tree_util.tree_unflatten(treedef, restored), shardings)
 
 
 def write_metrics(out: pathlib.Path, rows: list[dict]) -> None:
@@ -424,11 +422,11 @@ def run(cfg: TrainConfig, dsac: DSACConfig = DSACConfig(), loop_cfg: LoopConfig 
     rows: list[dict] = []
     if cfg.resume:
         carry = load_checkpoint(out, carry, trainer.carry_sharding)
-        done = int(to_host(carry.iteration))
-        rows = [r for r in read_metrics(out) if r["iteration"] <= done]
     elif is_main_process():
         atomic_write_text(out / "config.json", json.dumps(record, indent=2) + "\n")
     start = int(to_host(carry.iteration))
+    if cfg.resume:
+        rows = [r for r in read_metrics(out) if r["iteration"] <= start]
     setup_s = time.perf_counter() - t0
     with Progress(TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(),
                   TimeElapsedColumn(), TextColumn("{task.fields[status]}"),
