@@ -36,7 +36,7 @@ def test_summary_means_and_stds_over_rounds():
     assert s["episodes"] == 4
 
 
-QUICK_TIMEOUT_S = 1200  # 548 s measured on the 2-core CPU, compilation included
+QUICK_TIMEOUT_S = 2400  # measured on the 2-core CPU: 19 min 18 s cold with another job beside it
 
 
 @pytest.fixture(scope="module")
