@@ -5,7 +5,8 @@ For 20- and 30-object seed-0 scenes with the robot, per batch size B (envs in on
 - depth: ``jax.vmap(env.observe)`` (one mjx.ray per pixel) -> depth images/s;
 - grasp: ``jax.vmap(env.step)`` (IK, kinematic moves with collision checks, approach, close,
   lift and hold in MJX, the next view's image) -> grasp attempts/s;
-each with its compile time (first call). The reference line is MuJoCo C on one CPU thread on
+each with its compile time (ahead of time, ``--compile-workers`` programs at once; with 1 the
+plain cold compile time). The reference line is MuJoCo C on one CPU thread on
 the same model: ``mj_step`` steps/s, ``mj_multiRay`` images/s, and grasp attempts/s estimated as
 1 / (physics steps per grasp x mj_step time).
 
@@ -30,6 +31,7 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+from apeg_mjx.aot import compile_concurrently
 from apeg_mjx.assets import ur5e_robotiq as robot
 from apeg_mjx.env import EnvConfig, GraspAction, GraspEnv, scene_bank
 from apeg_mjx.ik import MinkIK, look_at
@@ -46,13 +48,20 @@ def timed(fn):
     return out, time.perf_counter() - t0
 
 
-def repeat_time(fn, x, reps: int):
-    """Mean seconds per call of fn(x) -> x over reps calls (already compiled)."""
+def repeat_time(fn, x, reps: int, chain: bool):
+    """Mean seconds per call of ``fn(x)`` over ``reps`` calls (already compiled), waiting for
+    every output: with ``chain`` each call's output is the next call's input (a physics step),
+    else the outputs are independent (an image)."""
     t0 = time.perf_counter()
+    outs = []
     for _ in range(reps):
-        x = fn(x)
-    jax.block_until_ready(x)
-    return (time.perf_counter() - t0) / reps, x
+        y = fn(x)
+        if chain:  # only the last state is kept: at 2048 envs one physics state is ~10 GB
+            x = outs = y
+        else:
+            outs.append(y)
+    jax.block_until_ready(outs)
+    return (time.perf_counter() - t0) / reps
 
 
 def c_reference(world, view_q, steps_per_grasp: int, c_steps: int = 300) -> dict:
@@ -83,7 +92,8 @@ def c_reference(world, view_q, steps_per_grasp: int, c_steps: int = 300) -> dict
             "c_grasps_per_s": 1 / (steps_per_grasp * step_s)}
 
 
-def bench_world(n_objects: int, batches, grasp_batches, pairs: int, reps: int, view_q) -> list:
+def bench_world(n_objects: int, batches, grasp_batches, pairs: int, reps: int, view_q,
+                workers: int, on_row=lambda rows: None) -> list:
     scene = generate_scene(SceneConfig(objects=n_objects, seed=0))
     world = build_world(scene, max_geom_pairs=pairs)
     env = GraspEnv(world, *scene_bank(world, [scene]), EnvConfig())
@@ -101,32 +111,49 @@ def bench_world(n_objects: int, batches, grasp_batches, pairs: int, reps: int, v
     target = int(np.argmin(np.linalg.norm(scene.poses[:, :2], axis=1)))
     pos = scene.poses[target, :3] + np.array([0.0, 0.0, 0.01])
     R = np.array([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]])
+
+    def action(B):
+        return GraspAction(pos=jnp.tile(jnp.asarray(pos, jnp.float32), (B, 1)),
+                           rot=jnp.tile(jnp.asarray(R, jnp.float32), (B, 1, 1)),
+                           width=jnp.full((B,), 0.085), execute=jnp.ones(B, bool),
+                           view_q=jnp.tile(jnp.asarray(view_q, jnp.float32), (B, 1)))
+
+    keys = {B: jax.random.split(jax.random.PRNGKey(0), B) for B in batches}
+    shapes = {B: jax.eval_shape(reset, keys[B]) for B in batches}
+    jobs = {}
+    for B in batches:
+        jobs["reset", B] = lambda B=B: reset.lower(keys[B])
+        jobs["physics", B] = lambda B=B: phys.lower(shapes[B].data)
+        jobs["depth", B] = lambda B=B: obs.lower(shapes[B].data)
+        if B in grasp_batches:
+            jobs["grasp", B] = lambda B=B: grasp.lower(shapes[B], action(B))
+    t0 = time.perf_counter()
+    done = compile_concurrently(jobs, workers, console.log)
+    console.log(f"{n_objects} objects: compiled {len(jobs)} programs in "
+                f"{time.perf_counter() - t0:.1f} s ({workers} at a time)")
     rows = []
     for B in batches:
-        states, reset_s = timed(lambda: reset(jax.random.split(jax.random.PRNGKey(0), B)))
-        _, phys_compile = timed(lambda: phys(states.data))
-        phys_s, _ = repeat_time(phys, states.data, reps)
-        _, obs_compile = timed(lambda: obs(states.data))
-        obs_s, _ = repeat_time(lambda d: (obs(d), d)[1], states.data, reps)
+        (f_reset, _), (f_phys, phys_compile), (f_obs, obs_compile) = (
+            done[k, B] for k in ("reset", "physics", "depth"))
+        states, reset_s = timed(lambda: f_reset(keys[B]))
+        phys_s = repeat_time(f_phys, states.data, reps, chain=True)
+        obs_s = repeat_time(f_obs, states.data, reps, chain=False)
         row = {"objects": n_objects, "max_geom_pairs": pairs, "batch": B, "ngeom": world.model.ngeom,
-               "reset_first_s": reset_s, "physics_compile_s": phys_compile,
+               "compile_workers": workers, "reset_s": reset_s, "physics_compile_s": phys_compile,
                "env_steps_per_s": B / phys_s, "depth_compile_s": obs_compile,
                "images_per_s": B / obs_s, "steps_per_grasp": steps_per_grasp, **ref}
         console.log({k: row[k] for k in ("objects", "batch", "physics_compile_s",
                                          "env_steps_per_s", "depth_compile_s", "images_per_s")})
         if B in grasp_batches:
-            act = GraspAction(pos=jnp.tile(jnp.asarray(pos, jnp.float32), (B, 1)),
-                              rot=jnp.tile(jnp.asarray(R, jnp.float32), (B, 1, 1)),
-                              width=jnp.full((B,), 0.085), execute=jnp.ones(B, bool),
-                              view_q=jnp.tile(jnp.asarray(view_q, jnp.float32), (B, 1)))
-            out, grasp_compile = timed(lambda: grasp(states, act))
-            _, grasp_s = timed(lambda: grasp(states, act))
+            f_grasp, grasp_compile = done["grasp", B]
+            out, grasp_s = timed(lambda: f_grasp(states, action(B)))
             outcomes = np.bincount(np.asarray(out.info["outcome"]), minlength=4)
             row.update({"grasp_compile_s": grasp_compile, "grasps_per_s": B / grasp_s,
                         "outcomes_success_failure_infeasible": outcomes.tolist(),
                         "nonfinite": int(np.asarray(out.metrics["nonfinite"]).sum())})
         console.log(row)
         rows.append(row)
+        on_row(rows)
     return rows
 
 
@@ -161,23 +188,33 @@ def main(argv=None):
                    help="batch sizes at which the full grasp step is timed too")
     p.add_argument("--max-geom-pairs", type=int, default=64, help="MJX broadphase limit, 0 = none")
     p.add_argument("--reps", type=int, default=5)
+    p.add_argument("--compile-workers", type=int, default=1,
+                   help="programs compiled at once (XLA frees the GIL; use the host's cores on "
+                        "a GPU machine); 1 gives plain cold compile times")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
-    if min(args.batch) < 1 or args.reps < 1:
-        p.error("--batch and --reps must be at least 1")
+    if min(args.batch) < 1 or args.reps < 1 or args.compile_workers < 1:
+        p.error("--batch, --reps and --compile-workers must be at least 1")
+    if not set(args.grasp_batch) <= set(args.batch) | {0}:
+        p.error(f"--grasp-batch {args.grasp_batch}: each must also be in --batch {args.batch} "
+                "(or 0 for none)")
     jax.config.update("jax_enable_compilation_cache", False)
     console.print(f"jax {jax.__version__} {jax.devices()}, mujoco {mujoco.__version__}, "
                   f"{os.cpu_count()} CPUs, {platform.platform()}")
     ik = MinkIK()
     view = ik.solve(robot.CAMERA_SITE, [0, 0, 0.5], look_at([0, 0, 0.5], [0, 0, 0]), robot.HOME_Q)
     rows = []
+
+    def save(world_rows):  # after every row, so a run cut short keeps what it measured
+        if args.json:
+            atomic_write_text(args.json, json.dumps(
+                {"args": vars(args), "device": str(jax.devices()), "rows": rows + world_rows},
+                indent=1, default=float))
+
     for n in args.objects:
         rows += bench_world(n, args.batch, set(args.grasp_batch), args.max_geom_pairs, args.reps,
-                            view.q)
+                            view.q, args.compile_workers, save)
         print_rows(rows)
-    if args.json:
-        atomic_write_text(args.json, json.dumps({"args": vars(args), "device": str(jax.devices()),
-                                                 "rows": rows}, indent=1, default=float))
 
 
 if __name__ == "__main__":

@@ -1,4 +1,5 @@
-"""MJX constraint-solver budget: grasp outcomes and grasp time against solver iterations.
+"""MJX physics settings: grasp outcomes and grasp time against the constraint solver's budget
+and the broadphase limit ``max_geom_pairs``.
 
 Under ``vmap`` MJX's Newton solver runs until the slowest env of the batch converges (up to
 ``opt.iterations``), and every solver iteration runs all ``opt.ls_iterations`` line-search steps
@@ -9,10 +10,13 @@ for one accurate C simulation, not for a batch. This runs the same grasps under 
   scenario of ``tests/test_grasp_physics.py``): how many are lifted;
 - clutter: the top-scored candidate in moderate scenes (20 objects): outcomes, and how many
   agree with the default budget's outcomes;
-with seconds per batched grasp (compiled; median of ``--reps`` calls).
+with seconds per batched grasp (compiled; median of ``--reps`` calls). ``max_geom_pairs``
+keeps only the nearest candidate geom pairs per geom-type pair in MJX's broadphase; comparing
+its clutter outcomes with an unlimited run (``10,6,0``) shows whether contacts are lost.
 
     python experiments/bench_solver.py                       # CPU
-    python experiments/bench_solver.py --clutter-envs 64     # a GPU
+    python experiments/bench_solver.py --budgets 10,6,0 10,6,64 --seeds 0 --clutter-envs 64 \
+        --compile-workers 4                                 # a GPU: the broadphase limit
 """
 
 from __future__ import annotations
@@ -27,12 +31,14 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+from apeg_mjx.aot import compile_concurrently
 from apeg_mjx.env import FAILURE, INFEASIBLE, SUCCESS
 from apeg_mjx.io_utils import write_benchmark_json
 from apeg_mjx.scene_gen.scene import Scene, SceneConfig, generate_scene, isolated_scenes
 
 console = Console(width=int(os.environ.get("COLUMNS", 160)))
 ISOLATED = ("block_red", "can_soda")
+DEFAULT_PAIRS = 64  # the environment's broadphase limit (TrainConfig / EvalConfig default)
 
 
 def clutter_scenes(count: int, objects: int) -> list[Scene]:
@@ -44,12 +50,17 @@ def clutter_scenes(count: int, objects: int) -> list[Scene]:
     return scenes
 
 
-def top_candidate_grasps(scenes, iterations: int, ls_iterations: int, reps: int):
-    """Outcome and grasped object of every scene's top candidate, and seconds per batch."""
+def plan_grasps(scenes, iterations: int, ls_iterations: int, max_geom_pairs: int):
+    """The batched grasp step and, lowered for it, every scene's top-candidate action.
+
+    Returns ``(run, jobs)``: ``jobs`` maps names to lowering thunks for
+    ``compile_concurrently``; ``run(compiled)`` executes them and returns (outcome, grasped
+    object) per scene.
+    """
     from apeg_mjx.loop import ClosedLoop
     from apeg_mjx.world import build_world
 
-    world = build_world(scenes[0], max_geom_pairs=64, solver_iterations=iterations,
+    world = build_world(scenes[0], max_geom_pairs=max_geom_pairs, solver_iterations=iterations,
                         ls_iterations=ls_iterations)
     loop = ClosedLoop.build(world, scenes)
     n = len(scenes)
@@ -63,86 +74,126 @@ def top_candidate_grasps(scenes, iterations: int, ls_iterations: int, reps: int)
         return state, jax.vmap(loop.action)(prop, best)
 
     grasp = jax.jit(jax.vmap(loop.env.step))
-    state, action = jax.block_until_ready(plan(keys))
-    t0 = time.perf_counter()
-    out = jax.block_until_ready(grasp(state, action))
-    compile_s = time.perf_counter() - t0
-    times = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        jax.block_until_ready(grasp(state, action))
-        times.append(time.perf_counter() - t0)
-    info = jax.device_get(out.info)
-    return info["outcome"], info["grasped"], float(np.median(times)), compile_s
+    lowered = {}
+
+    def lower_plan():
+        lowered["plan"] = plan.lower(keys)
+        return lowered["plan"]
+
+    # compile_concurrently lowers in order, so the plan's output shapes exist for the grasp.
+    jobs = {"plan": lower_plan, "grasp": lambda: grasp.lower(*lowered["plan"].out_info)}
+
+    def run(compiled, reps: int):
+        state, action = jax.block_until_ready(compiled["plan"](keys))
+        times = []
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            out = jax.block_until_ready(compiled["grasp"](state, action))
+            times.append(time.perf_counter() - t0)
+        info = jax.device_get(out.info)
+        return info["outcome"], info["grasped"], float(np.median(times))
+
+    return run, jobs
+
+
+def parse_setting(text: str, p: argparse.ArgumentParser) -> tuple[int, int, int]:
+    try:
+        vals = [int(v) for v in text.split(",")]
+        if len(vals) not in (2, 3):
+            raise ValueError
+    except ValueError:
+        p.error(f"--budgets: {text!r} is not ITERATIONS,LS_ITERATIONS[,MAX_GEOM_PAIRS] (integers)")
+    it, ls, pairs = (vals + [DEFAULT_PAIRS])[:3]
+    if it < 1 or ls < 1 or pairs < 0:
+        p.error(f"--budgets: {text!r}: iterations must be >= 1, max_geom_pairs >= 0 (0 = none)")
+    return it, ls, pairs
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--budgets", nargs="+", default=["100,50", "20,10", "10,6"],
-                   help="solver budgets as ITERATIONS,LS_ITERATIONS; the first is the reference")
-    p.add_argument("--seeds", type=int, default=10, help="isolated poses per object")
+                   help="physics settings ITERATIONS,LS_ITERATIONS[,MAX_GEOM_PAIRS]; the first "
+                        "is the reference the others' clutter outcomes are compared with; "
+                        f"MAX_GEOM_PAIRS defaults to {DEFAULT_PAIRS}, 0 = unlimited")
+    p.add_argument("--seeds", type=int, default=10, help="isolated poses per object (0 = none)")
     p.add_argument("--clutter-envs", type=int, default=8)
     p.add_argument("--objects", type=int, default=20)
     p.add_argument("--reps", type=int, default=3)
+    p.add_argument("--compile-workers", type=int, default=1,
+                   help="programs compiled at once (XLA frees the GIL; use the host's cores on "
+                        "a GPU machine)")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
-    budgets = []
-    for b in args.budgets:
-        try:
-            it, ls = (int(v) for v in b.split(","))
-        except ValueError:
-            p.error(f"--budgets: {b!r} is not ITERATIONS,LS_ITERATIONS (two integers)")
-        if it < 1 or ls < 1:
-            p.error(f"--budgets: {b!r}: both counts must be >= 1")
-        budgets.append((it, ls))
+    settings = [parse_setting(b, p) for b in args.budgets]
+    if args.reps < 1 or args.compile_workers < 1 or args.seeds < 0 or args.clutter_envs < 0:
+        p.error("--reps and --compile-workers must be >= 1, --seeds and --clutter-envs >= 0")
+    if not (args.seeds or args.clutter_envs):
+        p.error("--seeds 0 and --clutter-envs 0: nothing to run")
 
-    iso = isolated_scenes(ISOLATED, args.seeds)
-    clutter = clutter_scenes(args.clutter_envs, args.objects) if args.clutter_envs else []
+    groups = {}
+    if args.seeds:
+        groups["isolated"] = isolated_scenes(ISOLATED, args.seeds)
+    if args.clutter_envs:
+        groups["clutter"] = clutter_scenes(args.clutter_envs, args.objects)
+    runners, jobs = {}, {}
+    for setting in settings:
+        for g, scenes in groups.items():
+            runners[setting, g], js = plan_grasps(scenes, *setting)
+            jobs.update({(setting, g, k): j for k, j in js.items()})
+    t0 = time.perf_counter()
+    done = compile_concurrently(jobs, args.compile_workers, console.log)
+    console.print(f"compiled {len(jobs)} programs in {time.perf_counter() - t0:.1f} s "
+                  f"({args.compile_workers} at a time)")
+
     rows, reference = [], None
-    for it, ls in budgets:
-        outcome, grasped, sec, comp = top_candidate_grasps(iso, it, ls, args.reps)
-        lifted = [int(np.sum((outcome[i * args.seeds:(i + 1) * args.seeds] == SUCCESS)
-                             & (grasped[i * args.seeds:(i + 1) * args.seeds] == i)))
-                  for i in range(len(ISOLATED))]
-        console.print(f"budget ({it}, {ls}) isolated: box {lifted[0]}/{args.seeds}, can "
-                      f"{lifted[1]}/{args.seeds} lifted, {sec:.2f} s per batch of {len(iso)}")
-        if clutter:
-            c_out, c_obj, c_sec, c_comp = top_candidate_grasps(clutter, it, ls, args.reps)
-        else:  # --clutter-envs 0: isolated objects only
-            c_out = c_obj = np.zeros(0, int)
-            c_sec = c_comp = float("nan")
-        key = np.stack([c_out, c_obj], -1)
-        if reference is None:
-            reference = key
-        rows.append({
-            "iterations": it, "ls_iterations": ls,
-            "box_lifted": lifted[0], "can_lifted": lifted[1], "isolated_envs": len(iso),
-            "isolated_grasp_s": sec, "isolated_compile_s": comp,
-            "clutter_success": int(np.sum(c_out == SUCCESS)),
-            "clutter_failure": int(np.sum(c_out == FAILURE)),
-            "clutter_infeasible": int(np.sum(c_out == INFEASIBLE)),
-            "clutter_agree_with_reference": int(np.sum(np.all(key == reference, -1))),
-            "clutter_envs": len(clutter), "clutter_grasp_s": c_sec, "clutter_compile_s": c_comp,
-        })
-        console.print(rows[-1])
+    for it, ls, pairs in settings:
+        setting = (it, ls, pairs)
+        row = {"iterations": it, "ls_iterations": ls, "max_geom_pairs": pairs}
+        for g in groups:
+            compiled = {k: done[setting, g, k][0] for k in ("plan", "grasp")}
+            outcome, grasped, sec = runners[setting, g](compiled, args.reps)
+            row[f"{g}_envs"] = len(groups[g])
+            row[f"{g}_grasp_s"] = sec
+            row[f"{g}_compile_s"] = done[setting, g, "grasp"][1]
+            if g == "isolated":
+                n = args.seeds
+                row["box_lifted"], row["can_lifted"] = (
+                    int(np.sum((outcome[i * n:(i + 1) * n] == SUCCESS)
+                               & (grasped[i * n:(i + 1) * n] == i))) for i in range(len(ISOLATED)))
+            else:
+                key = np.stack([outcome, grasped], -1)
+                reference = key if reference is None else reference
+                row.update({"clutter_success": int(np.sum(outcome == SUCCESS)),
+                            "clutter_failure": int(np.sum(outcome == FAILURE)),
+                            "clutter_infeasible": int(np.sum(outcome == INFEASIBLE)),
+                            "clutter_agree_with_reference":
+                                int(np.sum(np.all(key == reference, -1)))})
+        rows.append(row)
+        console.print(row)
+        if args.json:  # after every setting, so a run cut short keeps what it measured
+            write_benchmark_json(args.json, rows)
 
-    t = Table(title=f"MJX solver budget, {jax.devices()[0].device_kind}, "
+    t = Table(title=f"MJX solver budget and broadphase limit, {jax.devices()[0].device_kind}, "
                     f"{args.objects}-object clutter x {args.clutter_envs}")
-    for col in ("iterations, ls", "box lifted", "can lifted", "isolated s/grasp batch",
+    for col in ("iterations, ls, pairs", "box lifted", "can lifted", "isolated s/grasp batch",
                 "clutter S/F/I", "agree w/ ref", "clutter s/grasp batch", "speed-up vs ref"):
         t.add_column(col, justify="right")
+
+    def get(r, k, fmt):
+        return fmt(r[k]) if k in r else "-"
+
     for r in rows:
-        t.add_row(f"{r['iterations']}, {r['ls_iterations']}",
-                  f"{r['box_lifted']}/{args.seeds}", f"{r['can_lifted']}/{args.seeds}",
-                  f"{r['isolated_grasp_s']:.2f}",
-                  f"{r['clutter_success']}/{r['clutter_failure']}/{r['clutter_infeasible']}",
-                  f"{r['clutter_agree_with_reference']}/{r['clutter_envs']}",
-                  f"{r['clutter_grasp_s']:.2f}",
-                  f"{rows[0]['isolated_grasp_s'] / r['isolated_grasp_s']:.1f}x (isolated), "
-                  f"{rows[0]['clutter_grasp_s'] / r['clutter_grasp_s']:.1f}x (clutter)")
+        speed = [f"{rows[0][f'{g}_grasp_s'] / r[f'{g}_grasp_s']:.1f}x ({g})" for g in groups]
+        t.add_row(f"{r['iterations']}, {r['ls_iterations']}, {r['max_geom_pairs'] or 'none'}",
+                  get(r, "box_lifted", lambda v: f"{v}/{args.seeds}"),
+                  get(r, "can_lifted", lambda v: f"{v}/{args.seeds}"),
+                  get(r, "isolated_grasp_s", "{:.2f}".format),
+                  get(r, "clutter_success", lambda v: f"{v}/{r['clutter_failure']}/"
+                                                      f"{r['clutter_infeasible']}"),
+                  get(r, "clutter_agree_with_reference",
+                      lambda v: f"{v}/{args.clutter_envs}"),
+                  get(r, "clutter_grasp_s", "{:.2f}".format), ", ".join(speed))
     console.print(t)
-    if args.json:
-        write_benchmark_json(args.json, rows)
 
 
 if __name__ == "__main__":

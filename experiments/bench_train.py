@@ -2,8 +2,9 @@
 far sharding over several devices scales.
 
 For each (devices, num_envs): the compiled training iteration (``Trainer.iterate``: every env's
-grasp-observe cycle, replay insert, SAC updates) timed over ``--reps`` iterations after the
-first (compile) one. Printed: env-steps/s (= grasp cycles/s), its ratio to the first row's
+grasp-observe cycle, replay insert, SAC updates) timed over ``--reps`` iterations after a first
+one (timed apart: it is the warm-up iteration). All runs' programs are compiled first, ahead of
+time and ``--compile-workers`` at a time, then executed one by one. Printed: env-steps/s (= grasp cycles/s), its ratio to the first row's
 per-env rate scaled to the batch (1.0 = linear scaling), and for several devices the scaling
 efficiency against one device at the same per-device batch.
 
@@ -23,31 +24,60 @@ import jax.numpy as jnp
 from rich.console import Console
 from rich.table import Table
 
-from apeg_mjx.io_utils import write_benchmark_json
+from apeg_mjx.aot import compile_concurrently
+from apeg_mjx.io_utils import enable_jax_cache, write_benchmark_json
 from apeg_mjx.sharding import make_mesh
 from apeg_mjx.train import TRAIN, Trainer, TrainConfig
 
 console = Console(width=int(os.environ.get("COLUMNS", 160)))
 
 
-def time_iterations(num_envs: int, devices: int, objects: int, updates: int, reps: int) -> dict:
+def make_trainer(num_envs: int, devices: int, objects: int, updates: int) -> Trainer:
     cfg = TrainConfig(num_envs=num_envs, objects=objects, scenes=8, eval_scenes=1,
                       updates_per_iteration=updates, batch_size=max(32, num_envs),
                       replay_capacity=max(2048, 4 * num_envs), warmup_iterations=1,
                       out="/dev/null")
-    trainer = Trainer(cfg, mesh=make_mesh(devices))
+    return Trainer(cfg, mesh=make_mesh(devices))
+
+
+def compile_trainers(trainers: dict, workers: int) -> dict:
+    """``{run: (init, iterate, compile seconds)}``, every run's two programs compiled in one pool."""
+    key, mode = jax.random.PRNGKey(0), jnp.int32(TRAIN)
+    jobs, carry_shapes = {}, {}
+
+    def lower_init(run, tr):
+        lowered = tr.init.lower(key)
+        carry_shapes[run] = lowered.out_info  # lowered in order: ready for the iterate job
+        return lowered
+
+    for run, tr in trainers.items():
+        jobs[run, "init"] = lambda run=run, tr=tr: lower_init(run, tr)
+        jobs[run, "iterate"] = lambda run=run, tr=tr: tr.iterate.lower(carry_shapes[run], mode)
     t0 = time.perf_counter()
-    carry = jax.block_until_ready(trainer.init(jax.random.PRNGKey(0)))
-    carry, m, _ = jax.block_until_ready(trainer.iterate(carry, jnp.int32(TRAIN)))
+    done = compile_concurrently(jobs, workers, console.log)
+    console.print(f"lowered and compiled {len(jobs)} programs in {time.perf_counter() - t0:.1f} s "
+                  f"({workers} compiles at a time)")
+    return {run: (done[run, "init"][0], done[run, "iterate"][0],
+                  done[run, "init"][1] + done[run, "iterate"][1]) for run in trainers}
+
+
+def time_iterations(run, init, iterate, compile_s: float, reps: int, updates: int,
+                    objects: int) -> dict:
+    devices, num_envs = run
+    mode = jnp.int32(TRAIN)
+    carry = jax.block_until_ready(init(jax.random.PRNGKey(0)))
+    t0 = time.perf_counter()
+    carry, m, _ = jax.block_until_ready(iterate(carry, mode))
     first = time.perf_counter() - t0
     t0 = time.perf_counter()
     for _ in range(reps):
-        carry, m, _ = trainer.iterate(carry, jnp.int32(TRAIN))
+        carry, m, _ = iterate(carry, mode)
     jax.block_until_ready(carry)
     sec = (time.perf_counter() - t0) / reps
     return {"devices": devices, "num_envs": num_envs, "objects": objects,
-            "updates_per_iteration": updates, "first_iteration_s": first,
-            "iteration_s": sec, "env_steps_per_s": num_envs / sec}
+            "updates_per_iteration": updates, "compile_s": compile_s,
+            "first_iteration_s": first, "iteration_s": sec, "env_steps_per_s": num_envs / sec,
+            "grasp_successes": int(m["grasp_successes"]), "grasps": int(m["grasps"])}
 
 
 def main(argv=None):
@@ -60,34 +90,51 @@ def main(argv=None):
     p.add_argument("--objects", type=int, default=6)
     p.add_argument("--updates", type=int, default=2, help="SAC updates per iteration")
     p.add_argument("--reps", type=int, default=3)
+    p.add_argument("--compile-workers", type=int, default=1,
+                   help="programs compiled at once (XLA frees the GIL; use the host's cores on "
+                        "a GPU machine); 1 gives plain cold compile times")
+    p.add_argument("--jax-cache", action="store_true",
+                   help="use JAX's persistent compilation cache (apeg_mjx.io_utils): a second "
+                        "call on the same machine skips the XLA compiles, and its compile "
+                        "column then shows cache loads")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
+    if args.jax_cache:
+        enable_jax_cache()
     if any(n < 1 for n in args.num_envs + args.devices) or args.per_device < 0:
         p.error("--num-envs, --devices must be >= 1 and --per-device >= 0")
+    if args.reps < 1 or args.compile_workers < 1:
+        p.error("--reps and --compile-workers must be >= 1")
     if max(args.devices) > jax.device_count():
         p.error(f"--devices {max(args.devices)}: only {jax.device_count()} devices visible")
     runs = ([(d, d * args.per_device) for d in args.devices] if args.per_device
             else [(args.devices[0], n) for n in args.num_envs])
-    rows = []
+    trainers = {}
     for d, n in runs:
-        rows.append(time_iterations(n, d, args.objects, args.updates, args.reps))
+        trainers[d, n] = make_trainer(n, d, args.objects, args.updates)
+        console.log(f"set up {n} envs on {d} devices")
+    programs = compile_trainers(trainers, args.compile_workers)
+    rows = []
+    for run in runs:  # executed one at a time: the timings do not share the device
+        rows.append(time_iterations(run, *programs[run], args.reps, args.updates, args.objects))
         console.print(rows[-1])
+        if args.json:  # after every run, so a run cut short keeps what it measured
+            write_benchmark_json(args.json, rows)
     base = rows[0]
     t = Table(title=f"train iteration throughput, {jax.devices()[0].device_kind}, "
                     f"{args.objects} objects, {args.updates} updates/iteration")
-    for col in ("devices", "envs", "first iteration s", "iteration s", "env-steps/s",
+    for col in ("devices", "envs", "compile s", "first iteration s", "iteration s", "env-steps/s",
                 "vs linear from row 1", "scaling efficiency"):
         t.add_column(col, justify="right")
     for r in rows:
         linear = base["env_steps_per_s"] * r["num_envs"] / base["num_envs"]
         eff = (r["env_steps_per_s"] / (base["env_steps_per_s"] * r["devices"] / base["devices"])
                if args.per_device else float("nan"))
-        t.add_row(str(r["devices"]), str(r["num_envs"]), f"{r['first_iteration_s']:.1f}",
+        t.add_row(str(r["devices"]), str(r["num_envs"]), f"{r['compile_s']:.1f}",
+                  f"{r['first_iteration_s']:.1f}",
                   f"{r['iteration_s']:.2f}", f"{r['env_steps_per_s']:.1f}",
                   f"{r['env_steps_per_s'] / linear:.2f}", f"{eff:.2f}")
     console.print(t)
-    if args.json:
-        write_benchmark_json(args.json, rows)
 
 
 if __name__ == "__main__":

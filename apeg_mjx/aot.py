@@ -1,0 +1,47 @@
+"""Ahead-of-time compilation of several jitted programs side by side.
+
+XLA releases the GIL while it compiles (checked on jax 0.10.2: a Python thread keeps running at
+full speed during a compile), so programs of different shapes compile in parallel threads on a
+many-core host. Tracing and lowering are Python and hold the GIL: run concurrently they only
+slow each other down (H100 host, 16 cores, three training iterations of 64 / 256 / 1024 envs
+lowered in three threads: 293 s for the first to finish, against about 100 s for one alone), so
+they run one after another here and only the XLA compiles overlap.
+"""
+
+from __future__ import annotations
+
+import time
+from concurrent.futures import ThreadPoolExecutor
+from typing import Callable, Hashable, Mapping
+
+import jax
+
+
+def compile_concurrently(jobs: Mapping[Hashable, Callable[[], "jax.stages.Lowered"]],
+                         workers: int = 1, log=print) -> dict:
+    """``{key: (compiled, compile_seconds)}`` for ``{key: lambda: jitted.lower(*args)}``.
+
+    Jobs are lowered in order in the calling thread; each lowered program is handed to a pool
+    of ``workers`` threads to compile as soon as it exists. ``compile_seconds`` is the job's
+    XLA compile wall time, shared with up to ``workers - 1`` other compiles (with
+    ``workers=1``: the plain cold compile time); its lowering time is logged. Lower with
+    ``jax.ShapeDtypeStruct`` arguments (``jax.eval_shape``) when the inputs do not exist yet.
+    """
+    if workers < 1:
+        raise ValueError(f"compile_concurrently: workers must be >= 1, got {workers}")
+
+    def compile_one(key, lowered):
+        t0 = time.perf_counter()
+        compiled = lowered.compile()
+        seconds = time.perf_counter() - t0
+        log(f"compiled {key}: {seconds:.1f} s")
+        return compiled, seconds
+
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        futures = {}
+        for key, make_lowered in jobs.items():
+            t0 = time.perf_counter()
+            lowered = make_lowered()
+            log(f"lowered {key}: {time.perf_counter() - t0:.1f} s")
+            futures[key] = pool.submit(compile_one, key, lowered)
+        return {k: f.result() for k, f in futures.items()}

@@ -1,0 +1,39 @@
+"""apeg_mjx.aot: programs compiled side by side compute what jax.jit computes."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from apeg_mjx.aot import compile_concurrently
+
+
+def test_concurrent_compiles_match_jit_and_keep_order_dependencies():
+    f = jax.jit(lambda x: jnp.sin(x) @ x.T)
+    g = jax.jit(lambda x: jnp.cumsum(x, axis=0) * 2.0)
+    xs = {n: jnp.arange(n * 3, dtype=jnp.float32).reshape(n, 3) / 7.0 for n in (2, 5)}
+    lowered = {}
+
+    def lower_f(n):
+        lowered[n] = f.lower(xs[n])
+        return lowered[n]
+
+    jobs = {}
+    for n in xs:
+        jobs["f", n] = lambda n=n: lower_f(n)
+        # lowered after ("f", n): its input shape comes from f's lowered output
+        jobs["g", n] = lambda n=n: g.lower(lowered[n].out_info)
+    done = compile_concurrently(jobs, workers=3, log=lambda msg: None)
+    assert set(done) == set(jobs)
+    for n, x in xs.items():
+        fx = done["f", n][0](x)
+        np.testing.assert_allclose(fx, f(x), rtol=1e-6)
+        np.testing.assert_allclose(done["g", n][0](fx), g(f(x)), rtol=1e-6)
+        assert done["f", n][1] >= 0.0
+    with pytest.raises(TypeError):  # a compiled program is for the shape it was lowered for
+        done["f", 2][0](xs[5])
+
+
+def test_workers_must_be_positive():
+    with pytest.raises(ValueError, match="workers must be >= 1, got 0"):
+        compile_concurrently({}, workers=0)
