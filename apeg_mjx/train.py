@@ -44,7 +44,8 @@ CHECKPOINT, POLICY, METRICS, CURVE = ("checkpoint.msgpack", "policy.msgpack", "m
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """The training run. Defaults finish in minutes on a 2-core CPU with 8 envs."""
+    """The training run. Defaults: a small run with 8 envs (56 min on the 2-core CPU, measured
+    under load; see the README), thousands of envs on a GPU."""
 
     num_envs: int = field(8, "parallel envs (thousands on a GPU)")
     objects: int = field(6, "objects per scene (the paper: 20 moderate, 30 severe)")
