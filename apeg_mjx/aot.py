@@ -17,15 +17,17 @@ from typing import Callable, Hashable, Mapping
 import jax
 
 
-def compile_concurrently(jobs: Mapping[Hashable, Callable[[], "jax.stages.Lowered"]],
+def compile_concurrently(jobs: Mapping[Hashable, Callable[[dict], "jax.stages.Lowered"]],
                          workers: int = 1, log=print) -> dict:
-    """``{key: (compiled, compile_seconds)}`` for ``{key: lambda: jitted.lower(*args)}``.
+    """``{key: (compiled, compile_seconds)}`` for ``{key: lambda lowered: jitted.lower(...)}``.
 
-    Jobs are lowered in order in the calling thread; each lowered program is handed to a pool
-    of ``workers`` threads to compile as soon as it exists. ``compile_seconds`` is the job's
-    XLA compile wall time, shared with up to ``workers - 1`` other compiles (with
-    ``workers=1``: the plain cold compile time); its lowering time is logged. Lower with
-    ``jax.ShapeDtypeStruct`` arguments (``jax.eval_shape``) when the inputs do not exist yet.
+    Jobs are lowered in order in the calling thread; each gets the dict of the programs lowered
+    before it, so a program whose inputs are another's outputs lowers with that one's
+    ``out_info`` (shapes and shardings) instead of tracing it again. Each lowered program is
+    handed to a pool of ``workers`` threads to compile as soon as it exists.
+    ``compile_seconds`` is the job's XLA compile wall time, shared with up to ``workers - 1``
+    other compiles (with ``workers=1``: the plain cold compile time); lowering times and the
+    total are logged.
     """
     if workers < 1:
         raise ValueError(f"compile_concurrently: workers must be >= 1, got {workers}")
@@ -37,11 +39,15 @@ def compile_concurrently(jobs: Mapping[Hashable, Callable[[], "jax.stages.Lowere
         log(f"compiled {key}: {seconds:.1f} s")
         return compiled, seconds
 
+    start = time.perf_counter()
     with ThreadPoolExecutor(max_workers=workers) as pool:
-        futures = {}
+        futures, lowered = {}, {}
         for key, make_lowered in jobs.items():
             t0 = time.perf_counter()
-            lowered = make_lowered()
+            lowered[key] = make_lowered(lowered)
             log(f"lowered {key}: {time.perf_counter() - t0:.1f} s")
-            futures[key] = pool.submit(compile_one, key, lowered)
-        return {k: f.result() for k, f in futures.items()}
+            futures[key] = pool.submit(compile_one, key, lowered[key])
+        done = {k: f.result() for k, f in futures.items()}
+    log(f"lowered and compiled {len(jobs)} programs in {time.perf_counter() - start:.1f} s "
+        f"({workers} compiles at a time)")
+    return done

@@ -119,18 +119,15 @@ def bench_world(n_objects: int, batches, grasp_batches, pairs: int, reps: int, v
                            view_q=jnp.tile(jnp.asarray(view_q, jnp.float32), (B, 1)))
 
     keys = {B: jax.random.split(jax.random.PRNGKey(0), B) for B in batches}
-    shapes = {B: jax.eval_shape(reset, keys[B]) for B in batches}
     jobs = {}
-    for B in batches:
-        jobs["reset", B] = lambda B=B: reset.lower(keys[B])
-        jobs["physics", B] = lambda B=B: phys.lower(shapes[B].data)
-        jobs["depth", B] = lambda B=B: obs.lower(shapes[B].data)
+    for B in batches:  # the other programs take reset's output: lowered with its shapes
+        jobs["reset", B] = lambda lowered, B=B: reset.lower(keys[B])
+        jobs["physics", B] = lambda lowered, B=B: phys.lower(lowered["reset", B].out_info.data)
+        jobs["depth", B] = lambda lowered, B=B: obs.lower(lowered["reset", B].out_info.data)
         if B in grasp_batches:
-            jobs["grasp", B] = lambda B=B: grasp.lower(shapes[B], action(B))
-    t0 = time.perf_counter()
+            jobs["grasp", B] = lambda lowered, B=B: grasp.lower(lowered["reset", B].out_info,
+                                                               action(B))
     done = compile_concurrently(jobs, workers, console.log)
-    console.log(f"{n_objects} objects: compiled {len(jobs)} programs in "
-                f"{time.perf_counter() - t0:.1f} s ({workers} at a time)")
     rows = []
     for B in batches:
         (f_reset, _), (f_phys, phys_compile), (f_obs, obs_compile) = (

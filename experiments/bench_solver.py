@@ -50,12 +50,12 @@ def clutter_scenes(count: int, objects: int) -> list[Scene]:
     return scenes
 
 
-def plan_grasps(scenes, iterations: int, ls_iterations: int, max_geom_pairs: int):
+def plan_grasps(scenes, iterations: int, ls_iterations: int, max_geom_pairs: int, key=()):
     """The batched grasp step and, lowered for it, every scene's top-candidate action.
 
-    Returns ``(run, jobs)``: ``jobs`` maps names to lowering thunks for
-    ``compile_concurrently``; ``run(compiled)`` executes them and returns (outcome, grasped
-    object) per scene.
+    Returns ``(run, jobs)``: ``jobs`` maps ``(*key, "plan" | "grasp")`` to lowering functions
+    for ``compile_concurrently``; ``run({"plan": ..., "grasp": ...}, reps)`` executes the
+    compiled pair and returns (outcome, grasped object) per scene and seconds per grasp batch.
     """
     from apeg_mjx.loop import ClosedLoop
     from apeg_mjx.world import build_world
@@ -74,14 +74,8 @@ def plan_grasps(scenes, iterations: int, ls_iterations: int, max_geom_pairs: int
         return state, jax.vmap(loop.action)(prop, best)
 
     grasp = jax.jit(jax.vmap(loop.env.step))
-    lowered = {}
-
-    def lower_plan():
-        lowered["plan"] = plan.lower(keys)
-        return lowered["plan"]
-
-    # compile_concurrently lowers in order, so the plan's output shapes exist for the grasp.
-    jobs = {"plan": lower_plan, "grasp": lambda: grasp.lower(*lowered["plan"].out_info)}
+    jobs = {(*key, "plan"): lambda lowered: plan.lower(keys),
+            (*key, "grasp"): lambda lowered: grasp.lower(*lowered[(*key, "plan")].out_info)}
 
     def run(compiled, reps: int):
         state, action = jax.block_until_ready(compiled["plan"](keys))
@@ -138,12 +132,9 @@ def main(argv=None):
     runners, jobs = {}, {}
     for setting in settings:
         for g, scenes in groups.items():
-            runners[setting, g], js = plan_grasps(scenes, *setting)
-            jobs.update({(setting, g, k): j for k, j in js.items()})
-    t0 = time.perf_counter()
+            runners[setting, g], js = plan_grasps(scenes, *setting, key=(setting, g))
+            jobs.update(js)
     done = compile_concurrently(jobs, args.compile_workers, console.log)
-    console.print(f"compiled {len(jobs)} programs in {time.perf_counter() - t0:.1f} s "
-                  f"({args.compile_workers} at a time)")
 
     rows, reference = [], None
     for it, ls, pairs in settings:

@@ -43,20 +43,13 @@ def make_trainer(num_envs: int, devices: int, objects: int, updates: int) -> Tra
 def compile_trainers(trainers: dict, workers: int) -> dict:
     """``{run: (init, iterate, compile seconds)}``, every run's two programs compiled in one pool."""
     key, mode = jax.random.PRNGKey(0), jnp.int32(TRAIN)
-    jobs, carry_shapes = {}, {}
-
-    def lower_init(run, tr):
-        lowered = tr.init.lower(key)
-        carry_shapes[run] = lowered.out_info  # lowered in order: ready for the iterate job
-        return lowered
-
+    jobs = {}
     for run, tr in trainers.items():
-        jobs[run, "init"] = lambda run=run, tr=tr: lower_init(run, tr)
-        jobs[run, "iterate"] = lambda run=run, tr=tr: tr.iterate.lower(carry_shapes[run], mode)
-    t0 = time.perf_counter()
+        jobs[run, "init"] = lambda lowered, tr=tr: tr.init.lower(key)
+        # iterate's carry is init's output: lowered with its shapes and shardings
+        jobs[run, "iterate"] = lambda lowered, run=run, tr=tr: tr.iterate.lower(
+            lowered[run, "init"].out_info, mode)
     done = compile_concurrently(jobs, workers, console.log)
-    console.print(f"lowered and compiled {len(jobs)} programs in {time.perf_counter() - t0:.1f} s "
-                  f"({workers} compiles at a time)")
     return {run: (done[run, "init"][0], done[run, "iterate"][0],
                   done[run, "init"][1] + done[run, "iterate"][1]) for run in trainers}
 

@@ -12,17 +12,11 @@ def test_concurrent_compiles_match_jit_and_keep_order_dependencies():
     f = jax.jit(lambda x: jnp.sin(x) @ x.T)
     g = jax.jit(lambda x: jnp.cumsum(x, axis=0) * 2.0)
     xs = {n: jnp.arange(n * 3, dtype=jnp.float32).reshape(n, 3) / 7.0 for n in (2, 5)}
-    lowered = {}
-
-    def lower_f(n):
-        lowered[n] = f.lower(xs[n])
-        return lowered[n]
-
     jobs = {}
     for n in xs:
-        jobs["f", n] = lambda n=n: lower_f(n)
+        jobs["f", n] = lambda lowered, n=n: f.lower(xs[n])
         # lowered after ("f", n): its input shape comes from f's lowered output
-        jobs["g", n] = lambda n=n: g.lower(lowered[n].out_info)
+        jobs["g", n] = lambda lowered, n=n: g.lower(lowered["f", n].out_info)
     done = compile_concurrently(jobs, workers=3, log=lambda msg: None)
     assert set(done) == set(jobs)
     for n, x in xs.items():
