@@ -144,6 +144,17 @@ class GraspEnv:
         self.arm_qadr = jnp.asarray(world.arm_qadr)
         self.arm_vadr = jnp.asarray(world.arm_vadr)
         self.home_q = jnp.asarray(robot.HOME_Q, jnp.float32)
+        # The helpers that every program calls, several times each, are jitted once here: a
+        # nested jit is traced once per argument shapes (under vmap, the unbatched ones) and the
+        # trace is reused, where a plain call re-traces MJX every time. Tracing MJX was most of
+        # the time to build each program (a train iteration on an H100 host: ~100 s of ~340 s).
+        mx = self.mx
+        self.forward = jax.jit(lambda d: _depending_on(mjx.forward(mx, d), d.qpos))
+        self.physics_step = jax.jit(lambda d: mjx.step(mx, d))
+        self.observe = jax.jit(self.observe)
+        self.ik = jax.jit(self.ik)
+        self._reset_to = jax.jit(self._reset_to)
+        self._kinematic_move = jax.jit(self._kinematic_move)
 
     # --- observation ------------------------------------------------------------------------
 
@@ -169,11 +180,13 @@ class GraspEnv:
         return self._reset_to(rng, k)
 
     def _reset_to(self, rng, k) -> State:
-        from mujoco import mjx
-
-        data = self.data0.replace(qpos=self.bank_qpos[k],
-                                  ctrl=self.data0.ctrl.at[self.arm_act].set(self.bank_qpos[k][self.arm_qadr]))
-        data = mjx.forward(self.mx, data)
+        """A fresh episode on arrangement ``k`` of the bank (the first observation is noisy
+        like every later one)."""
+        q = self.bank_qpos[k]
+        data = _depending_on(self.data0, k)
+        data = data.replace(qpos=q, ctrl=data.ctrl.at[self.arm_act].set(q[self.arm_qadr]))
+        data = self.forward(data)
+        rng, obs_rng = jax.random.split(rng)
         n = self.world.num_objects
         info = {"rng": rng, "scene": k, "targets": self.bank_targets[k],
                 "removed": jnp.zeros(n, bool), "grasps": jnp.zeros((), jnp.int32),
@@ -181,7 +194,8 @@ class GraspEnv:
                 "motion_time": jnp.zeros(())}
         metrics = {"nonfinite": jnp.zeros((), jnp.int32), "success": jnp.zeros(()),
                    "target_success": jnp.zeros(())}
-        return State(data, self.observe(data), jnp.zeros(()), jnp.zeros((), bool), metrics, info)
+        return State(data, self.observe(data, obs_rng), jnp.zeros(()), jnp.zeros((), bool),
+                     metrics, info)
 
     # --- motion helpers ---------------------------------------------------------------------
 
@@ -220,7 +234,6 @@ class GraspEnv:
         ``lax.scan`` over all physics steps (one compiled mjx.step). Returns the data and whether
         the robot hit the scene (arm links, or the table) on the way.
         """
-        from mujoco import mjx
 
         counts = [max(int(round(sec / self.dt)), 1) for sec, _ in phases]
         seg = np.concatenate([np.full(c, k) for k, c in enumerate(counts)])
@@ -237,7 +250,7 @@ class GraspEnv:
             d = d.replace(qpos=d.qpos.at[self.arm_qadr].set(q_start),
                           qvel=d.qvel.at[self.arm_vadr].set((q_target - q_start) / self.dt),
                           ctrl=d.ctrl.at[self.arm_act].set(q_target).at[self.finger_act].set(g))
-            d = mjx.step(self.mx, d)
+            d = self.physics_step(d)
             return (d, hit | self._collides(d, jnp.array(True))), None
 
         (data, hit), _ = jax.lax.scan(body, (data, jnp.array(False)), (starts, targets, grip))
@@ -297,9 +310,7 @@ class GraspEnv:
         d = d.replace(qpos=qpos, qvel=qvel, ctrl=d.ctrl.at[self.finger_act].set(GRIPPER_OPEN))
         q_end = d.qpos[self.arm_qadr]
         d, _ = self._kinematic_move(d, q_end, action.view_q)
-        from mujoco import mjx
-
-        d = mjx.forward(self.mx, d)
+        d = self.forward(d)
         removed = state.info["removed"] | (success & (jnp.arange(self.world.num_objects) == grasped))
         target_hit = success & state.info["targets"][grasped]
         motion = jnp.where(feasible, self.motion_time(q_now, q_pre, q_grasp, q_lift, action.view_q),
@@ -326,6 +337,18 @@ class GraspEnv:
         out = jax.tree_util.tree_map(lambda a, b: jnp.where(finite, a, b), new, fresh)
         metrics = {**new.metrics, "nonfinite": new.metrics["nonfinite"] + (~finite).astype(jnp.int32)}
         return out.replace(metrics=metrics)
+
+
+def _depending_on(tree, x):
+    """``tree`` unchanged, every leaf made to depend on the traced ``x``.
+
+    Under a sharded jit an array computed from an input carries the input's abstract mesh in
+    its type and one made from constants does not, so a fresh state (from the template) and a
+    stepped one would be two argument types for the env's nested jits, each traced twice.
+    """
+    anchor = jnp.all(jnp.asarray(x) == jnp.asarray(x))  # either way the leaf is returned
+    return jax.tree_util.tree_map(
+        lambda a: jax.lax.select(jnp.broadcast_to(anchor, jnp.shape(a)), a, a), tree)
 
 
 class BatchedGraspEnv:

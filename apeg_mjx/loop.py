@@ -82,6 +82,8 @@ class ClosedLoop:
         self.K = jnp.asarray(cam.intrinsics, jnp.float32)
         self.gain_rays = jnp.asarray(raycast.view_rays(cfg.gain_rays, cam.fovy_deg))
         self.canonical = jnp.asarray(canonical_grasp_points())
+        # Traced once and reused by every program that proposes (see GraspEnv.__init__).
+        self.propose = jax.jit(self.propose)
 
     @classmethod
     def build(cls, world: World, scenes, env_cfg: EnvConfig = EnvConfig(),

@@ -129,7 +129,9 @@ class Trainer:
 
     def __init__(self, cfg: TrainConfig, dsac: DSACConfig = DSACConfig(),
                  loop_cfg: LoopConfig = LoopConfig(), env_cfg: EnvConfig = EnvConfig(),
-                 mesh=None):
+                 mesh=None, loop: ClosedLoop | None = None):
+        """``loop``: another Trainer's, built with the same scene and env settings: shares its
+        scenes and the traces of its nested jits (a batch-size sweep traces MJX once)."""
         from apeg_mjx.world import build_world
 
         self.cfg = cfg
@@ -141,16 +143,36 @@ class Trainer:
         self.batch_sharding = E
         self.carry_sharding = Carry(env=E, prop=E, agent=R,
                                     buffer=replay.ReplayBuffer(E, R, R), rng=R, iteration=R)
-        scenes = make_scenes(cfg, cfg.scenes + cfg.eval_scenes)
-        world = build_world(scenes[0], max_geom_pairs=cfg.max_geom_pairs)
-        self.loop = ClosedLoop.build(world, scenes, env_cfg, loop_cfg)
+        if loop is None:
+            scenes = make_scenes(cfg, cfg.scenes + cfg.eval_scenes)
+            world = build_world(scenes[0], max_geom_pairs=cfg.max_geom_pairs)
+            loop = ClosedLoop.build(world, scenes, env_cfg, loop_cfg)
+        elif (loop.env.bank_qpos.shape[0] != cfg.scenes + cfg.eval_scenes
+              or loop.env.world.num_objects != cfg.objects):
+            raise ValueError(f"Trainer(loop=...): the loop holds {loop.env.bank_qpos.shape[0]} "
+                             f"scenes of {loop.env.world.num_objects} objects, the config "
+                             f"needs {cfg.scenes + cfg.eval_scenes} of {cfg.objects}")
+        self.loop = loop
         self.agent = DSAC(dsac)
         env = self.loop.env
         self._step = jax.vmap(env.step)
         self._propose = jax.vmap(self.loop.propose)
-        self.iterate = jax.jit(self._iterate, out_shardings=(self.carry_sharding, R, E))
-        self.start = jax.jit(self._start, out_shardings=(E, E))
-        self.init = jax.jit(self._init, out_shardings=self.carry_sharding)
+        self.iterate = jax.jit(self._in_mesh(self._iterate),
+                               out_shardings=(self.carry_sharding, R, E))
+        self.start = jax.jit(self._in_mesh(self._start), out_shardings=(E, E))
+        self.init = jax.jit(self._in_mesh(self._init), out_shardings=self.carry_sharding)
+
+    def _in_mesh(self, fn):
+        """``fn`` traced under the mesh, so that arrays made inside carry the same abstract
+        mesh as the sharded inputs: the env's nested jits then see one argument type and reuse
+        their traces (otherwise each is traced once for inputs and once for made arrays)."""
+        mesh = self.mesh.abstract_mesh
+
+        def wrapped(*args):
+            with jax.sharding.use_abstract_mesh(mesh):
+                return fn(*args)
+
+        return wrapped
 
     def _reset(self, rng, heldout):
         """Fresh episodes (B,) on random scenes of the training or the held-out part."""

@@ -32,12 +32,14 @@ from apeg_mjx.train import TRAIN, Trainer, TrainConfig
 console = Console(width=int(os.environ.get("COLUMNS", 160)))
 
 
-def make_trainer(num_envs: int, devices: int, objects: int, updates: int) -> Trainer:
+def make_trainer(num_envs: int, devices: int, objects: int, updates: int,
+                 like: Trainer | None = None) -> Trainer:
+    """``like``: a Trainer whose scenes and env this one shares (the sweep traces MJX once)."""
     cfg = TrainConfig(num_envs=num_envs, objects=objects, scenes=8, eval_scenes=1,
                       updates_per_iteration=updates, batch_size=max(32, num_envs),
                       replay_capacity=max(2048, 4 * num_envs), warmup_iterations=1,
                       out="/dev/null")
-    return Trainer(cfg, mesh=make_mesh(devices))
+    return Trainer(cfg, mesh=make_mesh(devices), loop=like.loop if like else None)
 
 
 def compile_trainers(trainers: dict, workers: int) -> dict:
@@ -104,7 +106,8 @@ def main(argv=None):
             else [(args.devices[0], n) for n in args.num_envs])
     trainers = {}
     for d, n in runs:
-        trainers[d, n] = make_trainer(n, d, args.objects, args.updates)
+        first = next(iter(trainers.values()), None)
+        trainers[d, n] = make_trainer(n, d, args.objects, args.updates, like=first)
         console.log(f"set up {n} envs on {d} devices")
     programs = compile_trainers(trainers, args.compile_workers)
     rows = []
