@@ -44,20 +44,21 @@ CHECKPOINT, POLICY, METRICS, CURVE = ("checkpoint.msgpack", "policy.msgpack", "m
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """The training run. Defaults: a small run with 8 envs (56 min on the 2-core CPU, measured
-    under load; see the README), thousands of envs on a GPU."""
+    """The training run. Defaults: a small run that shows the loop working (8 envs of 4
+    objects, 8 iterations: 15 min on the 2-core CPU with a cold compilation cache, measured; see
+    the README); a GPU run takes thousands of envs and more objects and iterations."""
 
     num_envs: int = field(8, "parallel envs (thousands on a GPU)")
-    objects: int = field(6, "objects per scene (the paper: 20 moderate, 30 severe)")
+    objects: int = field(4, "objects per scene (the paper: 20 moderate, 30 severe)")
     clutter: str = field("auto", "scene clutter level", choices=("auto", "moderate", "severe"))
     scenes: int = field(8, "training arrangements in the scene bank (one object set)")
     eval_scenes: int = field(4, "held-out arrangements for the policy-vs-confidence comparison")
     eval_rounds: int = field(1, "rounds of held-out episodes (num_envs each) after training")
-    iterations: int = field(12, "grasp-observe cycles per env")
+    iterations: int = field(8, "grasp-observe cycles per env")
     updates_per_iteration: int = field(2, "SAC gradient steps per iteration")
     batch_size: int = field(32, "transitions per gradient step")
     replay_capacity: int = field(2048, "transitions the device buffer holds")
-    warmup_iterations: int = field(6, "epsilon falls from 1 to epsilon_final over these")
+    warmup_iterations: int = field(4, "epsilon falls from 1 to epsilon_final over these")
     epsilon_final: float = field(0.1, "exploration toward the most confident candidate after warm-up")
     max_geom_pairs: int = field(64, "MJX broadphase limit (0 = unlimited)")
     checkpoint_every: int = field(4, "iterations between checkpoints")

@@ -101,9 +101,8 @@ def bench_world(n_objects: int, batches, grasp_batches, pairs: int, reps: int, v
     steps_per_grasp = sum(int(round(s / env.dt)) for s in (
         cfg.approach_seconds, cfg.close_seconds, cfg.lift_seconds, cfg.hold_seconds))
     ref = c_reference(world, view_q, steps_per_grasp)
-    from mujoco import mjx
-
-    phys = jax.jit(jax.vmap(lambda d: mjx.step(env.mx, d)))
+    # The env's own jitted helpers: traced once for every batch size and program.
+    phys = jax.jit(jax.vmap(env.physics_step))
     obs = jax.jit(jax.vmap(env.observe))
     reset = jax.jit(jax.vmap(env.reset))
     grasp = jax.jit(jax.vmap(env.step))
