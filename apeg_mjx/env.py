@@ -234,7 +234,6 @@ class GraspEnv:
         ``lax.scan`` over all physics steps (one compiled mjx.step). Returns the data and whether
         the robot hit the scene (arm links, or the table) on the way.
         """
-
         counts = [max(int(round(sec / self.dt)), 1) for sec, _ in phases]
         seg = np.concatenate([np.full(c, k) for k, c in enumerate(counts)])
         alpha = np.concatenate([(np.arange(c) + 1) / c for c in counts])

@@ -48,7 +48,7 @@ from apeg_mjx.dsac.agent import OBS_KEYS
 from apeg_mjx.env import INFEASIBLE, NO_GRASP, SUCCESS
 from apeg_mjx.io_utils import atomic_write_bytes, atomic_write_text, enable_jax_cache
 from apeg_mjx.sharding import (DistConfig, env_sharding, initialize, is_main_process, make_mesh,
-                               put, to_host)
+                               put, to_host, traced_in_mesh)
 
 METHODS = {  # name -> (next-view rule index into loop.NBV_MODES, grasp choice, scan)
     "apeg": (0, "policy", False),
@@ -335,8 +335,8 @@ class LevelRunner:
         self.mesh = mesh if mesh is not None else make_mesh(1)
         E = env_sharding(self.mesh)
         self.batch_sharding = E
-        self.cycle = jax.jit(self._cycle, out_shardings=(E, E, E))
-        self.start = jax.jit(self._start, out_shardings=(E, E))
+        self.cycle = jax.jit(traced_in_mesh(self._cycle, self.mesh), out_shardings=(E, E, E))
+        self.start = jax.jit(traced_in_mesh(self._start, self.mesh), out_shardings=(E, E))
         # One env's active perception (volumes, view, gains): timed, and shown in recordings.
         self.perceive_one = jax.jit(self.loop.perceive)
 

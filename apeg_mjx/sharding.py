@@ -16,6 +16,7 @@ JAX detects itself, such as SLURM). Process 0 writes the files.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 
 import jax
@@ -69,6 +70,23 @@ def make_mesh(devices: int = 0) -> Mesh:
         raise ValueError(f"--devices={devices}: a multi-host run uses every device of every "
                          f"process ({len(avail)}); pass 0")
     return Mesh(np.asarray(avail[:n]), (ENV_AXIS,))
+
+
+def traced_in_mesh(fn, mesh: Mesh):
+    """``fn`` traced under ``mesh``'s abstract mesh (wrap it before ``jax.jit``).
+
+    Arrays made inside then carry the same abstract mesh in their types as the sharded inputs,
+    so the env's nested jits see one argument type and reuse one trace; otherwise each is traced
+    once for input-derived and once for made arrays (see ``GraspEnv.__init__``).
+    """
+    abstract = mesh.abstract_mesh
+
+    @functools.wraps(fn)
+    def wrapped(*args):
+        with jax.sharding.use_abstract_mesh(abstract):
+            return fn(*args)
+
+    return wrapped
 
 
 def check_divisible(name: str, value: int, mesh: Mesh) -> None:

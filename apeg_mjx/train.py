@@ -36,7 +36,8 @@ from apeg_mjx.env import INFEASIBLE, NO_GRASP, SUCCESS, EnvConfig, State
 from apeg_mjx.io_utils import atomic_write_bytes, atomic_write_text, enable_jax_cache
 from apeg_mjx.loop import ClosedLoop, LoopConfig, Proposal
 from apeg_mjx.sharding import (DistConfig, check_divisible, env_sharding, initialize,
-                               is_main_process, make_mesh, put, replicated, to_host)
+                               is_main_process, make_mesh, put, replicated, to_host,
+                               traced_in_mesh)
 
 CHECKPOINT, POLICY, METRICS, CURVE = ("checkpoint.msgpack", "policy.msgpack", "metrics.jsonl",
                                       "learning_curve.png")
@@ -158,22 +159,11 @@ class Trainer:
         env = self.loop.env
         self._step = jax.vmap(env.step)
         self._propose = jax.vmap(self.loop.propose)
-        self.iterate = jax.jit(self._in_mesh(self._iterate),
+        self.iterate = jax.jit(traced_in_mesh(self._iterate, self.mesh),
                                out_shardings=(self.carry_sharding, R, E))
-        self.start = jax.jit(self._in_mesh(self._start), out_shardings=(E, E))
-        self.init = jax.jit(self._in_mesh(self._init), out_shardings=self.carry_sharding)
+        self.start = jax.jit(traced_in_mesh(self._start, self.mesh), out_shardings=(E, E))
+        self.init = jax.jit(traced_in_mesh(self._init, self.mesh), out_shardings=self.carry_sharding)
 
-    def _in_mesh(self, fn):
-        """``fn`` traced under the mesh, so that arrays made inside carry the same abstract
-        mesh as the sharded inputs: the env's nested jits then see one argument type and reuse
-        their traces (otherwise each is traced once for inputs and once for made arrays)."""
-        mesh = self.mesh.abstract_mesh
-
-        def wrapped(*args):
-            with jax.sharding.use_abstract_mesh(mesh):
-                return fn(*args)
-
-        return wrapped
 
     def _reset(self, rng, heldout):
         """Fresh episodes (B,) on random scenes of the training or the held-out part."""
