@@ -154,6 +154,10 @@ class Trainer:
             raise ValueError(f"Trainer(loop=...): the loop holds {loop.env.bank_qpos.shape[0]} "
                              f"scenes of {loop.env.world.num_objects} objects, the config "
                              f"needs {cfg.scenes + cfg.eval_scenes} of {cfg.objects}")
+        elif loop.cfg != loop_cfg or loop.env.cfg != env_cfg:
+            raise ValueError("Trainer(loop=...): the loop was built with other LoopConfig / "
+                             f"EnvConfig settings ({loop.cfg}, {loop.env.cfg}) than this "
+                             f"Trainer's ({loop_cfg}, {env_cfg})")
         self.loop = loop
         self.agent = DSAC(dsac)
         env = self.loop.env
@@ -163,7 +167,6 @@ class Trainer:
                                out_shardings=(self.carry_sharding, R, E))
         self.start = jax.jit(traced_in_mesh(self._start, self.mesh), out_shardings=(E, E))
         self.init = jax.jit(traced_in_mesh(self._init, self.mesh), out_shardings=self.carry_sharding)
-
 
     def _reset(self, rng, heldout):
         """Fresh episodes (B,) on random scenes of the training or the held-out part."""

@@ -64,3 +64,21 @@ def test_bad_resume_and_overwrite_are_errors(straight, tmp_path, capsys):
     assert "train.num_envs is 4 but the run" in capsys.readouterr().err
     assert main(["--num-envs", "0"]) == 2
     assert "TrainConfig.num_envs=0 is outside" in capsys.readouterr().err
+
+
+def test_shared_loop_serves_another_batch_size_and_rejects_other_settings():
+    """Trainer(loop=) (a batch-size sweep): the same env and scenes at another num_envs; a loop
+    of other scenes or env settings is refused with the field named."""
+    import dataclasses
+
+    from apeg_mjx.env import EnvConfig
+    from apeg_mjx.train import Trainer
+
+    cfg = TrainConfig(**TINY)
+    first = Trainer(cfg)
+    wider = Trainer(dataclasses.replace(cfg, num_envs=4, replay_capacity=32), loop=first.loop)
+    assert wider.loop is first.loop and wider.cfg.num_envs == 4
+    with pytest.raises(ValueError, match="scenes of 2 objects"):
+        Trainer(dataclasses.replace(cfg, objects=3), loop=first.loop)
+    with pytest.raises(ValueError, match="EnvConfig"):
+        Trainer(cfg, env_cfg=EnvConfig(lift_height=0.2), loop=first.loop)
