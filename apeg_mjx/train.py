@@ -70,6 +70,8 @@ class TrainConfig:
                        "--replot makes it later from metrics.jsonl)")
     time_limit: float = field(0.0, "stop (with a checkpoint) after this many seconds of "
                               "iterations; 0 = none. Continue later with --resume")
+    compile_workers: int = field(2, "programs (init, iterate, start) compiled at once before "
+                                 "the first iteration; XLA frees the GIL while it compiles")
 
     def __post_init__(self):
         check_range("TrainConfig.num_envs", self.num_envs, 1, 1 << 16)
@@ -87,6 +89,7 @@ class TrainConfig:
         check_range("TrainConfig.max_geom_pairs", self.max_geom_pairs, 0, 4096)
         check_range("TrainConfig.checkpoint_every", self.checkpoint_every, 1, 10 ** 7)
         check_range("TrainConfig.time_limit", self.time_limit, 0.0, 1e7)
+        check_range("TrainConfig.compile_workers", self.compile_workers, 1, 64)
 
     @property
     def max_attempts(self) -> int:
@@ -116,7 +119,8 @@ def make_scenes(cfg: TrainConfig, count: int):
     return [first] + rest
 
 
-TRAIN, GREEDY, CONFIDENCE = 0, 1, 2  # iteration modes: learn; RL policy argmax; top confidence
+# Iteration modes: learn; the RL policy's argmax; top confidence; a sample from the RL policy.
+TRAIN, GREEDY, CONFIDENCE, SAMPLE = 0, 1, 2, 3
 
 
 class Trainer:
@@ -125,8 +129,9 @@ class Trainer:
     The env's bank holds ``cfg.scenes`` training arrangements, then ``cfg.eval_scenes``
     held-out ones. One compiled ``iterate(carry, mode)`` serves training (``TRAIN``: epsilon-
     greedy, replay, updates, resets into training scenes) and the held-out comparison
-    (``GREEDY``: the policy's argmax; ``CONFIDENCE``: the generator's most confident
-    candidate, no RL; both without learning, resets into held-out scenes).
+    (``GREEDY``: the policy's argmax; ``SAMPLE``: a draw from the policy; ``CONFIDENCE``: the
+    generator's most confident candidate, no RL; all without learning, resets into held-out
+    scenes).
     """
 
     def __init__(self, cfg: TrainConfig, dsac: DSACConfig = DSACConfig(),
@@ -167,6 +172,27 @@ class Trainer:
                                out_shardings=(self.carry_sharding, R, E))
         self.start = jax.jit(traced_in_mesh(self._start, self.mesh), out_shardings=(E, E))
         self.init = jax.jit(traced_in_mesh(self._init, self.mesh), out_shardings=self.carry_sharding)
+
+    def compile(self, workers: int = 2, heldout: bool = True, log=print) -> dict:
+        """Compiles ``init``, ``iterate`` (and ``start`` for the held-out comparison) ahead of
+        time, up to ``workers`` XLA compiles at once, and puts the compiled programs in their
+        place; returns each one's compile seconds. Idempotent."""
+        from apeg_mjx.aot import compile_concurrently
+
+        if getattr(self, "compile_seconds", None) is not None:
+            return self.compile_seconds
+        key = jax.random.PRNGKey(0)
+        jobs = {"init": lambda lowered: self.init.lower(key),
+                # iterate's carry is init's output: lowered with its shapes and shardings
+                "iterate": lambda lowered: self.iterate.lower(lowered["init"].out_info,
+                                                              jnp.int32(TRAIN))}
+        if heldout:
+            jobs["start"] = lambda lowered: self.start.lower(key, True)
+        done = compile_concurrently(jobs, workers, log)
+        for name, (compiled, _) in done.items():
+            setattr(self, name, compiled)
+        self.compile_seconds = {name: s for name, (_, s) in done.items()}
+        return self.compile_seconds
 
     def _reset(self, rng, heldout):
         """Fresh episodes (B,) on random scenes of the training or the held-out part."""
@@ -261,14 +287,15 @@ class Trainer:
         return Carry(env, prop, agent, buf, rng, it), metrics, per_env
 
     def compare_heldout(self, carry: Carry, rounds: int, seed: int = 12345) -> dict:
-        """The trained policy (argmax) vs the most confident candidate (no RL) on the same
-        held-out episodes: the first episode of every env, ``rounds`` times.
+        """The trained policy (its argmax, and a draw from it) vs the most confident candidate
+        (no RL) on the same held-out episodes: the first episode of every env, ``rounds`` times.
 
-        Returns per method TSR (target grasped within the limit), GSR (successful grasps /
+        Returns per method (``policy``, ``policy_sample``, ``confidence``) TSR (target grasped within the limit), GSR (successful grasps /
         executed grasps) and AGM (cycles per episode), plus the episode count.
         """
         out = {}
-        for name, mode in (("policy", GREEDY), ("confidence", CONFIDENCE)):
+        for name, mode in (("policy", GREEDY), ("policy_sample", SAMPLE),
+                           ("confidence", CONFIDENCE)):
             tsr, grasps, succ, cycles = [], 0, 0, []
             for r in range(rounds):
                 env, prop = self.start(jax.random.PRNGKey(seed + r), True)
@@ -297,7 +324,7 @@ class Trainer:
 def _config_record(cfg: TrainConfig, dsac: DSACConfig, loop_cfg: LoopConfig,
                    env_cfg: EnvConfig) -> dict:
     skip = {"out", "resume", "iterations", "checkpoint_every", "eval_rounds", "time_limit",
-            "plot"}  # may change on resume
+            "plot", "compile_workers"}  # may change on resume
     rec = {k: v for k, v in dataclasses.asdict(cfg).items() if k not in skip}
     return {"train": rec, "dsac": dataclasses.asdict(dsac), "loop": dataclasses.asdict(loop_cfg),
             "env": dataclasses.asdict(env_cfg)}
@@ -435,6 +462,8 @@ def run(cfg: TrainConfig, dsac: DSACConfig = DSACConfig(), loop_cfg: LoopConfig 
                               "or choose another --out")
     t0 = time.perf_counter()
     trainer = _trainer(cfg, dsac, loop_cfg, env_cfg, record, dist.devices)
+    trainer.compile(cfg.compile_workers, heldout=cfg.eval_rounds > 0,
+                    log=print if progress else lambda *a: None)
     carry = trainer.init(jax.random.PRNGKey(cfg.seed))
     rows: list[dict] = []
     if cfg.resume:
@@ -478,7 +507,8 @@ def run(cfg: TrainConfig, dsac: DSACConfig = DSACConfig(), loop_cfg: LoopConfig 
                          f"{cfg.iterations} iterations")
     summary = {"setup_s": setup_s, "iterations_done": int(to_host(carry.iteration)),
                "devices": int(trainer.mesh.devices.size), "processes": jax.process_count(),
-               "first_iteration_s (includes compile)": rows[0]["seconds"] if rows else None}
+               "compile_s": trainer.compile_seconds,
+               "first_iteration_s": rows[0]["seconds"] if rows else None}
     if cfg.eval_rounds:
         t = time.perf_counter()
         summary["heldout"] = trainer.compare_heldout(carry, cfg.eval_rounds)
@@ -538,7 +568,7 @@ def main(argv=None) -> int:
           f"{sum(r['target_successes'] for r in rows):.0f} targets; "
           f"last {last['env_steps_per_s']:.1f} env-steps/s; wrote {cfgs[0].out}")
     for name, r in summary.get("heldout", {}).items():
-        print(f"held-out {name:>10}: TSR {r['TSR']:.3f}  GSR {r['GSR']:.3f}  AGM {r['AGM']:.2f} "
+        print(f"held-out {name:>13}: TSR {r['TSR']:.3f}  GSR {r['GSR']:.3f}  AGM {r['AGM']:.2f} "
               f"({r['episodes']} episodes, {r['grasps']} grasps)")
     return 0
 

@@ -12,6 +12,7 @@ the same model: ``mj_step`` steps/s, ``mj_multiRay`` images/s, and grasp attempt
 
     python experiments/bench_env.py                                  # CPU: batches 2 and 8
     python experiments/bench_env.py --batch 256 1024 2048 --grasp-batch 256 1024   # a GPU
+    python experiments/bench_env.py --objects 20:2048 30:2,256,2048 --grasp-batch 256
 
 No persistent compilation cache is used: compile times are cold.
 """
@@ -92,8 +93,9 @@ def c_reference(world, view_q, steps_per_grasp: int, c_steps: int = 300) -> dict
             "c_grasps_per_s": 1 / (steps_per_grasp * step_s)}
 
 
-def bench_world(n_objects: int, batches, grasp_batches, pairs: int, reps: int, view_q,
-                workers: int, on_row=lambda rows: None) -> list:
+def prepare_world(n_objects: int, batches, grasp_batches, pairs: int, view_q) -> dict:
+    """The seed-0 scene of ``n_objects`` with the robot: its env, MuJoCo C reference and the
+    jobs (``{(n_objects, program, B): lower}``) of the programs to time."""
     scene = generate_scene(SceneConfig(objects=n_objects, seed=0))
     world = build_world(scene, max_geom_pairs=pairs)
     env = GraspEnv(world, *scene_bank(world, [scene]), EnvConfig())
@@ -117,32 +119,41 @@ def bench_world(n_objects: int, batches, grasp_batches, pairs: int, reps: int, v
                            width=jnp.full((B,), 0.085), execute=jnp.ones(B, bool),
                            view_q=jnp.tile(jnp.asarray(view_q, jnp.float32), (B, 1)))
 
+    n = n_objects
     keys = {B: jax.random.split(jax.random.PRNGKey(0), B) for B in batches}
     jobs = {}
     for B in batches:  # the other programs take reset's output: lowered with its shapes
-        jobs["reset", B] = lambda lowered, B=B: reset.lower(keys[B])
-        jobs["physics", B] = lambda lowered, B=B: phys.lower(lowered["reset", B].out_info.data)
-        jobs["depth", B] = lambda lowered, B=B: obs.lower(lowered["reset", B].out_info.data)
-        if B in grasp_batches:
-            jobs["grasp", B] = lambda lowered, B=B: grasp.lower(lowered["reset", B].out_info,
-                                                               action(B))
-    done = compile_concurrently(jobs, workers, console.log)
-    rows = []
-    for B in batches:
+        jobs[n, "reset", B] = lambda lowered, B=B: reset.lower(keys[B])
+        if B in grasp_batches:  # the longest compile: handed to the pool first
+            jobs[n, "grasp", B] = lambda lowered, B=B: grasp.lower(
+                lowered[n, "reset", B].out_info, action(B))
+        jobs[n, "physics", B] = lambda lowered, B=B: phys.lower(
+            lowered[n, "reset", B].out_info.data)
+        jobs[n, "depth", B] = lambda lowered, B=B: obs.lower(lowered[n, "reset", B].out_info.data)
+    return {"n": n, "world": world, "batches": batches, "grasp_batches": grasp_batches,
+            "pairs": pairs, "ref": ref, "keys": keys, "action": action, "jobs": jobs,
+            "steps_per_grasp": steps_per_grasp}
+
+
+def time_world(w: dict, done: dict, reps: int, workers: int, on_row=lambda rows: None) -> list:
+    """One row per batch size of world ``w``, from its compiled programs in ``done``."""
+    n, rows = w["n"], []
+    for B in w["batches"]:
         (f_reset, _), (f_phys, phys_compile), (f_obs, obs_compile) = (
-            done[k, B] for k in ("reset", "physics", "depth"))
-        states, reset_s = timed(lambda: f_reset(keys[B]))
+            done[n, k, B] for k in ("reset", "physics", "depth"))
+        states, reset_s = timed(lambda: f_reset(w["keys"][B]))
         phys_s = repeat_time(f_phys, states.data, reps, chain=True)
         obs_s = repeat_time(f_obs, states.data, reps, chain=False)
-        row = {"objects": n_objects, "max_geom_pairs": pairs, "batch": B, "ngeom": world.model.ngeom,
-               "compile_workers": workers, "reset_s": reset_s, "physics_compile_s": phys_compile,
-               "env_steps_per_s": B / phys_s, "depth_compile_s": obs_compile,
-               "images_per_s": B / obs_s, "steps_per_grasp": steps_per_grasp, **ref}
+        row = {"objects": n, "max_geom_pairs": w["pairs"], "batch": B,
+               "ngeom": w["world"].model.ngeom, "compile_workers": workers, "reset_s": reset_s,
+               "physics_compile_s": phys_compile, "env_steps_per_s": B / phys_s,
+               "depth_compile_s": obs_compile, "images_per_s": B / obs_s,
+               "steps_per_grasp": w["steps_per_grasp"], **w["ref"]}
         console.log({k: row[k] for k in ("objects", "batch", "physics_compile_s",
                                          "env_steps_per_s", "depth_compile_s", "images_per_s")})
-        if B in grasp_batches:
-            f_grasp, grasp_compile = done["grasp", B]
-            out, grasp_s = timed(lambda: f_grasp(states, action(B)))
+        if B in w["grasp_batches"]:
+            f_grasp, grasp_compile = done[n, "grasp", B]
+            out, grasp_s = timed(lambda: f_grasp(states, w["action"](B)))
             outcomes = np.bincount(np.asarray(out.info["outcome"]), minlength=4)
             row.update({"grasp_compile_s": grasp_compile, "grasps_per_s": B / grasp_s,
                         "outcomes_success_failure_infeasible": outcomes.tolist(),
@@ -150,7 +161,18 @@ def bench_world(n_objects: int, batches, grasp_batches, pairs: int, reps: int, v
         console.log(row)
         rows.append(row)
         on_row(rows)
+        states = out = None  # frees a 2048-env state before the next batch's reset
     return rows
+
+
+def parse_world(spec: str, batches) -> tuple[int, list[int]]:
+    """``"30"`` -> (30, ``batches``); ``"20:2048"`` or ``"20:256,2048"`` -> its own batches."""
+    try:
+        n, _, own = spec.partition(":")
+        return int(n), ([int(b) for b in own.split(",")] if own else list(batches))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--objects {spec!r}: expected N or N:B1,B2 (objects, then batch sizes)") from None
 
 
 def print_rows(rows) -> None:
@@ -178,8 +200,11 @@ def print_rows(rows) -> None:
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--objects", type=int, nargs="+", default=[20, 30])
-    p.add_argument("--batch", type=int, nargs="+", default=[2, 8])
+    p.add_argument("--objects", nargs="+", default=["20", "30"],
+                   help="objects per scene, each optionally with its own batch sizes: "
+                        "20 30, or 20:2048 30:2,256,2048")
+    p.add_argument("--batch", type=int, nargs="+", default=[2, 8],
+                   help="batch sizes of the worlds that name none")
     p.add_argument("--grasp-batch", type=int, nargs="+", default=[2],
                    help="batch sizes at which the full grasp step is timed too")
     p.add_argument("--max-geom-pairs", type=int, default=64, help="MJX broadphase limit, 0 = none")
@@ -189,11 +214,18 @@ def main(argv=None):
                         "a GPU machine); 1 gives plain cold compile times")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
-    if min(args.batch) < 1 or args.reps < 1 or args.compile_workers < 1:
-        p.error("--batch, --reps and --compile-workers must be at least 1")
-    if not set(args.grasp_batch) <= set(args.batch) | {0}:
-        p.error(f"--grasp-batch {args.grasp_batch}: each must also be in --batch {args.batch} "
-                "(or 0 for none)")
+    try:
+        worlds = [parse_world(s, args.batch) for s in args.objects]
+    except argparse.ArgumentTypeError as e:
+        p.error(str(e))
+    all_batches = {b for _, bs in worlds for b in bs}
+    if min(all_batches) < 1 or args.reps < 1 or args.compile_workers < 1:
+        p.error("batch sizes, --reps and --compile-workers must be at least 1")
+    if min(n for n, _ in worlds) < 1:
+        p.error(f"--objects {args.objects}: each must be at least 1")
+    if not set(args.grasp_batch) <= all_batches | {0}:
+        p.error(f"--grasp-batch {args.grasp_batch}: each must also be a batch size of a world "
+                f"({sorted(all_batches)}), or 0 for none")
     jax.config.update("jax_enable_compilation_cache", False)
     console.print(f"jax {jax.__version__} {jax.devices()}, mujoco {mujoco.__version__}, "
                   f"{os.cpu_count()} CPUs, {platform.platform()}")
@@ -207,9 +239,13 @@ def main(argv=None):
                 {"args": vars(args), "device": str(jax.devices()), "rows": rows + world_rows},
                 indent=1, default=float))
 
-    for n in args.objects:
-        rows += bench_world(n, args.batch, set(args.grasp_batch), args.max_geom_pairs, args.reps,
-                            view.q, args.compile_workers, save)
+    # Every world's programs compile together (one pool), then they are timed one at a time.
+    prepared = [prepare_world(n, bs, set(args.grasp_batch), args.max_geom_pairs, view.q)
+                for n, bs in worlds]
+    done = compile_concurrently({k: v for w in prepared for k, v in w["jobs"].items()},
+                                args.compile_workers, console.log)
+    for w in prepared:
+        rows += time_world(w, done, args.reps, args.compile_workers, save)
         print_rows(rows)
 
 
