@@ -172,26 +172,42 @@ class Trainer:
                                out_shardings=(self.carry_sharding, R, E))
         self.start = jax.jit(traced_in_mesh(self._start, self.mesh), out_shardings=(E, E))
         self.init = jax.jit(traced_in_mesh(self._init, self.mesh), out_shardings=self.carry_sharding)
+        self.compile_seconds = None  # set once the programs are compiled ahead of time
+
+    def compile_jobs(self, heldout: bool = True, tag=None) -> dict:
+        """``apeg_mjx.aot`` jobs lowering ``init``, ``iterate`` (and ``start`` for the held-out
+        comparison), keyed ``name`` or ``(tag, name)``: one pool may compile several Trainers'."""
+        def k(name):
+            return name if tag is None else (tag, name)
+
+        key = jax.random.PRNGKey(0)
+        jobs = {k("init"): lambda lowered: self.init.lower(key),
+                # iterate's carry is init's output: lowered with its shapes and shardings
+                k("iterate"): lambda lowered: self.iterate.lower(lowered[k("init")].out_info,
+                                                                 jnp.int32(TRAIN))}
+        if heldout:
+            jobs[k("start")] = lambda lowered: self.start.lower(key, True)
+        return jobs
+
+    def install(self, done: dict, tag=None) -> dict:
+        """Puts the programs ``compile_concurrently`` made from ``compile_jobs(tag=tag)`` in
+        place of the jitted ones; returns (and keeps) each one's compile seconds."""
+        secs = {}
+        for key, (compiled, seconds) in done.items():
+            name = key if tag is None else key[1] if key[0] == tag else None
+            if name is not None:
+                setattr(self, name, compiled)
+                secs[name] = seconds
+        self.compile_seconds = secs
+        return secs
 
     def compile(self, workers: int = 2, heldout: bool = True, log=print) -> dict:
-        """Compiles ``init``, ``iterate`` (and ``start`` for the held-out comparison) ahead of
-        time, up to ``workers`` XLA compiles at once, and puts the compiled programs in their
-        place; returns each one's compile seconds. Idempotent."""
+        """Compiles ahead of time (up to ``workers`` XLA compiles at once) and installs the
+        programs; returns each one's compile seconds. Idempotent."""
         from apeg_mjx.aot import compile_concurrently
 
-        if getattr(self, "compile_seconds", None) is not None:
-            return self.compile_seconds
-        key = jax.random.PRNGKey(0)
-        jobs = {"init": lambda lowered: self.init.lower(key),
-                # iterate's carry is init's output: lowered with its shapes and shardings
-                "iterate": lambda lowered: self.iterate.lower(lowered["init"].out_info,
-                                                              jnp.int32(TRAIN))}
-        if heldout:
-            jobs["start"] = lambda lowered: self.start.lower(key, True)
-        done = compile_concurrently(jobs, workers, log)
-        for name, (compiled, _) in done.items():
-            setattr(self, name, compiled)
-        self.compile_seconds = {name: s for name, (_, s) in done.items()}
+        if self.compile_seconds is None:
+            self.install(compile_concurrently(self.compile_jobs(heldout), workers, log))
         return self.compile_seconds
 
     def _reset(self, rng, heldout):
@@ -290,8 +306,9 @@ class Trainer:
         """The trained policy (its argmax, and a draw from it) vs the most confident candidate
         (no RL) on the same held-out episodes: the first episode of every env, ``rounds`` times.
 
-        Returns per method (``policy``, ``policy_sample``, ``confidence``) TSR (target grasped within the limit), GSR (successful grasps /
-        executed grasps) and AGM (cycles per episode), plus the episode count.
+        Returns per method (``policy``, ``policy_sample``, ``confidence``) TSR (target grasped
+        within the limit), GSR (successful grasps / executed grasps) and AGM (cycles per
+        episode), plus the episode count.
         """
         out = {}
         for name, mode in (("policy", GREEDY), ("policy_sample", SAMPLE),

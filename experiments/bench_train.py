@@ -43,17 +43,13 @@ def make_trainer(num_envs: int, devices: int, objects: int, updates: int,
 
 
 def compile_trainers(trainers: dict, workers: int) -> dict:
-    """``{run: (init, iterate, compile seconds)}``, every run's two programs compiled in one pool."""
-    key, mode = jax.random.PRNGKey(0), jnp.int32(TRAIN)
+    """``{run: compile seconds}``: every run's init and iterate compiled in one pool and put in
+    place of its Trainer's jitted ones (``Trainer.compile_jobs`` / ``install``)."""
     jobs = {}
     for run, tr in trainers.items():
-        jobs[run, "init"] = lambda lowered, tr=tr: tr.init.lower(key)
-        # iterate's carry is init's output: lowered with its shapes and shardings
-        jobs[run, "iterate"] = lambda lowered, run=run, tr=tr: tr.iterate.lower(
-            lowered[run, "init"].out_info, mode)
+        jobs.update(tr.compile_jobs(heldout=False, tag=run))
     done = compile_concurrently(jobs, workers, console.log)
-    return {run: (done[run, "init"][0], done[run, "iterate"][0],
-                  done[run, "init"][1] + done[run, "iterate"][1]) for run in trainers}
+    return {run: sum(tr.install(done, tag=run).values()) for run, tr in trainers.items()}
 
 
 def time_iterations(run, init, iterate, compile_s: float, reps: int, updates: int,
@@ -109,10 +105,12 @@ def main(argv=None):
         first = next(iter(trainers.values()), None)
         trainers[d, n] = make_trainer(n, d, args.objects, args.updates, like=first)
         console.log(f"set up {n} envs on {d} devices")
-    programs = compile_trainers(trainers, args.compile_workers)
+    compile_s = compile_trainers(trainers, args.compile_workers)
     rows = []
     for run in runs:  # executed one at a time: the timings do not share the device
-        rows.append(time_iterations(run, *programs[run], args.reps, args.updates, args.objects))
+        tr = trainers[run]
+        rows.append(time_iterations(run, tr.init, tr.iterate, compile_s[run], args.reps,
+                                    args.updates, args.objects))
         console.print(rows[-1])
         if args.json:  # after every run, so a run cut short keeps what it measured
             write_benchmark_json(args.json, rows)
