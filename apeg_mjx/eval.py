@@ -111,15 +111,14 @@ class EvalConfig:
 
 def make_cases(folder, level: str, count: int, seed: int, objects: int | None = None):
     """``count`` case files of one object set at ``level`` in ``folder`` (atomic writes)."""
+    import os
+
     from apeg_mjx.scene_gen.case_file import write_case
-    from apeg_mjx.scene_gen.scene import SceneConfig, generate_scene
+    from apeg_mjx.scene_gen.scene import scene_set
 
     n = objects or LEVELS[level]
     folder = pathlib.Path(folder)
-    first = generate_scene(SceneConfig(objects=n, seed=seed, clutter=level))
-    scenes = [first] + [generate_scene(SceneConfig(objects=n, seed=seed + k, clutter=level),
-                                       object_names=first.object_names)
-                        for k in range(1, count)]
+    scenes = scene_set(n, range(seed, seed + count), level, min(os.cpu_count() or 1, 16))
     for k, sc in enumerate(scenes):
         write_case(sc, folder / f"case_{k:02d}.txt")
     manifest = {"version": CASES_VERSION, "level": level, "objects": n, "count": count,

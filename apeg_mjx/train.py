@@ -72,6 +72,8 @@ class TrainConfig:
                               "iterations; 0 = none. Continue later with --resume")
     compile_workers: int = field(2, "programs (init, iterate, start) compiled at once before "
                                  "the first iteration; XLA frees the GIL while it compiles")
+    scene_workers: int = field(0, "processes settling the scene bank at set-up (the same "
+                               "scenes for any count); 0 = one per CPU core, at most 16")
 
     def __post_init__(self):
         check_range("TrainConfig.num_envs", self.num_envs, 1, 1 << 16)
@@ -90,6 +92,7 @@ class TrainConfig:
         check_range("TrainConfig.checkpoint_every", self.checkpoint_every, 1, 10 ** 7)
         check_range("TrainConfig.time_limit", self.time_limit, 0.0, 1e7)
         check_range("TrainConfig.compile_workers", self.compile_workers, 1, 64)
+        check_range("TrainConfig.scene_workers", self.scene_workers, 0, 256)
 
     @property
     def max_attempts(self) -> int:
@@ -110,17 +113,20 @@ class Carry:
 
 def make_scenes(cfg: TrainConfig, count: int):
     """``count`` settled arrangements of one object set (numpy, outside jit)."""
-    from apeg_mjx.scene_gen.scene import SceneConfig, generate_scene
+    import os
+
+    from apeg_mjx.scene_gen.scene import scene_set
 
     base = cfg.seed * 100_003
-    first = generate_scene(SceneConfig(objects=cfg.objects, seed=base, clutter=cfg.clutter))
-    rest = [generate_scene(SceneConfig(objects=cfg.objects, seed=base + k, clutter=cfg.clutter),
-                           object_names=first.object_names) for k in range(1, count)]
-    return [first] + rest
+    workers = cfg.scene_workers or min(os.cpu_count() or 1, 16)
+    return scene_set(cfg.objects, range(base, base + count), cfg.clutter, workers)
 
 
-# Iteration modes: learn; the RL policy's argmax; top confidence; a sample from the RL policy.
-TRAIN, GREEDY, CONFIDENCE, SAMPLE = 0, 1, 2, 3
+# Iteration modes: learn; the RL policy's argmax; top confidence; a sample from the RL policy;
+# a uniform draw among the candidates (the floor a learned choice must clear).
+TRAIN, GREEDY, CONFIDENCE, SAMPLE, RANDOM = 0, 1, 2, 3, 4
+HELDOUT_METHODS = {"policy": GREEDY, "policy_sample": SAMPLE, "confidence": CONFIDENCE,
+                   "random": RANDOM}
 
 
 class Trainer:
@@ -130,8 +136,8 @@ class Trainer:
     held-out ones. One compiled ``iterate(carry, mode)`` serves training (``TRAIN``: epsilon-
     greedy, replay, updates, resets into training scenes) and the held-out comparison
     (``GREEDY``: the policy's argmax; ``SAMPLE``: a draw from the policy; ``CONFIDENCE``: the
-    generator's most confident candidate, no RL; all without learning, resets into held-out
-    scenes).
+    generator's most confident candidate, no RL; ``RANDOM``: a uniform draw; all without
+    learning, resets into held-out scenes).
     """
 
     def __init__(self, cfg: TrainConfig, dsac: DSACConfig = DSACConfig(),
@@ -253,6 +259,9 @@ class Trainer:
                         jnp.where(mode == CONFIDENCE, 1.0, 0.0))
         a = self.agent.act(c.agent, self.loop.policy_obs(c.prop), r_act, eps,
                            greedy=mode == GREEDY)
+        uniform = jax.random.categorical(jax.random.fold_in(r_act, 1),
+                                         jnp.where(c.prop.mask, 0.0, -jnp.inf), axis=-1)
+        a = jnp.where(mode == RANDOM, uniform, a)
         nxt = self._step(c.env, jax.vmap(self.loop.action)(c.prop, a))
         ended = nxt.done | (nxt.info["grasps"] >= cfg.max_attempts)
         fresh = self._reset(r_reset, ~training)
@@ -306,13 +315,12 @@ class Trainer:
         """The trained policy (its argmax, and a draw from it) vs the most confident candidate
         (no RL) on the same held-out episodes: the first episode of every env, ``rounds`` times.
 
-        Returns per method (``policy``, ``policy_sample``, ``confidence``) TSR (target grasped
+        Returns per method (``HELDOUT_METHODS``: also a uniform draw, ``random``) TSR (target grasped
         within the limit), GSR (successful grasps / executed grasps) and AGM (cycles per
         episode), plus the episode count.
         """
         out = {}
-        for name, mode in (("policy", GREEDY), ("policy_sample", SAMPLE),
-                           ("confidence", CONFIDENCE)):
+        for name, mode in HELDOUT_METHODS.items():
             tsr, grasps, succ, cycles = [], 0, 0, []
             for r in range(rounds):
                 env, prop = self.start(jax.random.PRNGKey(seed + r), True)
@@ -341,7 +349,7 @@ class Trainer:
 def _config_record(cfg: TrainConfig, dsac: DSACConfig, loop_cfg: LoopConfig,
                    env_cfg: EnvConfig) -> dict:
     skip = {"out", "resume", "iterations", "checkpoint_every", "eval_rounds", "time_limit",
-            "plot", "compile_workers"}  # may change on resume
+            "plot", "compile_workers", "scene_workers"}  # may change on resume
     rec = {k: v for k, v in dataclasses.asdict(cfg).items() if k not in skip}
     return {"train": rec, "dsac": dataclasses.asdict(dsac), "loop": dataclasses.asdict(loop_cfg),
             "env": dataclasses.asdict(env_cfg)}

@@ -34,7 +34,7 @@ from rich.table import Table
 from apeg_mjx.aot import compile_concurrently
 from apeg_mjx.env import FAILURE, INFEASIBLE, SUCCESS
 from apeg_mjx.io_utils import write_benchmark_json
-from apeg_mjx.scene_gen.scene import Scene, SceneConfig, generate_scene, isolated_scenes
+from apeg_mjx.scene_gen.scene import Scene, isolated_scenes, scene_set
 
 console = Console(width=int(os.environ.get("COLUMNS", 160)))
 ISOLATED = ("block_red", "can_soda")
@@ -42,12 +42,7 @@ DEFAULT_PAIRS = 64  # the environment's broadphase limit (TrainConfig / EvalConf
 
 
 def clutter_scenes(count: int, objects: int) -> list[Scene]:
-    first = generate_scene(SceneConfig(seed=0, objects=objects))
-    scenes = [first]
-    for s in range(1, count):
-        scenes.append(generate_scene(SceneConfig(seed=s, objects=objects),
-                                     object_names=first.object_names))
-    return scenes
+    return scene_set(objects, range(count), workers=min(os.cpu_count() or 1, 16))
 
 
 def plan_grasps(scenes, iterations: int, ls_iterations: int, max_geom_pairs: int, key=()):

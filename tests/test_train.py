@@ -25,7 +25,7 @@ def straight(tmp_path_factory):
 def test_short_run_trains_and_writes_its_files(straight):
     out, carry, rows, summary = straight
     assert [r["iteration"] for r in rows] == [1, 2, 3]
-    for method in ("policy", "policy_sample", "confidence"):
+    for method in ("policy", "policy_sample", "confidence", "random"):
         h = summary["heldout"][method]
         assert h["episodes"] == 2 and 0 <= h["TSR"] <= 1 and 0 <= h["GSR"] <= 1
         assert h["AGM"] == 1.0  # 2 objects: one cycle per episode

@@ -416,6 +416,34 @@ def generate_scene(cfg: SceneConfig, catalog: Catalog | None = None,
     return dataclasses.replace(scene, poses=poses)
 
 
+def _arrangement(args) -> Scene:  # module level: a process pool pickles it by name
+    cfg, names = args
+    return generate_scene(cfg, object_names=names)
+
+
+def scene_set(objects: int, seeds, clutter: str = "auto", workers: int = 1) -> list[Scene]:
+    """One settled scene per seed, all of the object set that the first seed samples (one
+    compiled MJX world takes them all). ``workers`` > 1 settles them in that many processes
+    (MuJoCo C, no JAX): the same scenes, faster on a many-core host."""
+    seeds = [int(s) for s in seeds]
+    if not seeds:
+        raise ValueError("scene_set: seeds must not be empty")
+    check_range("scene_set workers", workers, 1, 256)
+    first = generate_scene(SceneConfig(objects=objects, seed=seeds[0], clutter=clutter))
+    jobs = [(SceneConfig(objects=objects, seed=s, clutter=clutter), first.object_names)
+            for s in seeds[1:]]
+    if workers == 1 or len(jobs) < 2:
+        return [first] + [_arrangement(j) for j in jobs]
+    import concurrent.futures
+    import multiprocessing
+
+    # spawn, not fork: the caller may hold JAX's threads, which a forked child must not inherit.
+    with concurrent.futures.ProcessPoolExecutor(
+            min(workers, len(jobs)), mp_context=multiprocessing.get_context("spawn")) as pool:
+        chunk = max(len(jobs) // (4 * workers), 1)
+        return [first] + list(pool.map(_arrangement, jobs, chunksize=chunk))
+
+
 PARKED_POSE = (4.0, 4.0, 0.05, 1.0, 0.0, 0.0, 0.0)  # world xyz + wxyz: off the table, unseen
 
 
