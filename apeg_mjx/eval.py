@@ -24,8 +24,11 @@ as grasp attempts. Metrics per episode: TSR (target grasped), AGM (grasp attempt
 generation, measured on one env, plus the simulated motion time), and the initial target
 occlusion rate. Outputs go to ``--out`` atomically: ``episodes.csv``, ``table1.md``,
 ``table2.md``, ``fig5_tsr_vs_occlusion.png``, ``fig4_outcomes.png``, ``timing.json``;
-finished (level, round) batches are not rerun after an interrupt. ``--record FILE.rrd`` writes
-a rerun recording of chosen episodes.
+finished (level, round) batches are not rerun after an interrupt, and with ``--time-limit`` a
+level cut short keeps its batch's state (``partial_<level>.msgpack``) for the next call to
+continue, to the same results: every episode's random keys come from its (round, method, case)
+alone. ``--record FILE.rrd`` writes a rerun recording of chosen episodes (of a continued level:
+the cycles of that call).
 """
 
 from __future__ import annotations
@@ -47,8 +50,9 @@ from apeg_mjx.config import add_flags, check_range, field, from_flags
 from apeg_mjx.dsac.agent import OBS_KEYS
 from apeg_mjx.env import INFEASIBLE, NO_GRASP, SUCCESS
 from apeg_mjx.io_utils import atomic_write_bytes, atomic_write_text, enable_jax_cache
-from apeg_mjx.sharding import (DistConfig, env_sharding, initialize, is_main_process, make_mesh,
-                               put, to_host, traced_in_mesh)
+from apeg_mjx.sharding import (DistConfig, agreed, env_sharding, initialize, is_main_process,
+                               load_tree, make_mesh, put, replicated, save_tree, to_host,
+                               traced_in_mesh)
 
 METHODS = {  # name -> (next-view rule index into loop.NBV_MODES, grasp choice, scan)
     "apeg": (0, "policy", False),
@@ -58,6 +62,7 @@ METHODS = {  # name -> (next-view rule index into loop.NBV_MODES, grasp choice, 
     "fixed_view": (3, "confidence", False),
     "scan6": (3, "confidence", True),
 }
+METHOD_INDEX = {m: i for i, m in enumerate(METHODS)}  # fixed: part of every episode's id
 TABLE1 = ("apeg", "breyer_nbv", "random_nbv", "fixed_view", "scan6")
 TABLE2 = (("none", "fixed_view"), ("OVO", "breyer_nbv"), ("OVO + SVO", "joint_confidence"),
           ("OVO + SVO + G-RL", "apeg"))
@@ -90,6 +95,9 @@ class EvalConfig:
     record: str = field("", "write a rerun recording (.rrd) of chosen episodes to this file")
     record_episodes: int = field(1, "episodes recorded per method in the first level and round")
     seed: int = field(0, "noise and random-view seed")
+    time_limit: float = field(0.0, "stop after this many seconds, keeping the unfinished level's "
+                              "state in OUT/partial_<level>.msgpack; the same command continues "
+                              "it (to the same results); 0 = none")
 
     def __post_init__(self):
         for lv in self.levels:
@@ -103,6 +111,7 @@ class EvalConfig:
         check_range("EvalConfig.rounds", self.rounds, 1, 100)
         check_range("EvalConfig.record_episodes", self.record_episodes, 0, 64)
         check_range("EvalConfig.max_geom_pairs", self.max_geom_pairs, 0, 4096)
+        check_range("EvalConfig.time_limit", self.time_limit, 0.0, 1e7)
         if self.record and not self.record.endswith(".rrd"):
             raise ValueError(f"EvalConfig.record={self.record!r} must end with .rrd")
 
@@ -302,6 +311,19 @@ def load_policy(path: str, template):
         raise ValueError(f"{p} is not an actor checkpoint of this network ({e})") from e
 
 
+def episode_ids(rounds, methods, cases, num_cases: int) -> np.ndarray:
+    """A unique int per (round, method, case) of a level, ``methods`` as ``METHOD_INDEX``
+    values: the episode's random keys come from it alone, so an episode's result does not
+    depend on which others share its batch, their order, or an interrupt."""
+    return ((np.asarray(rounds) * len(METHODS) + np.asarray(methods)) * num_cases
+            + np.asarray(cases)).astype(np.int32)
+
+
+def episode_keys(rng, ids):
+    """(B, 2) keys, one per episode id: ``rng`` folded with the id."""
+    return jax.vmap(lambda i: jax.random.fold_in(rng, i))(ids)
+
+
 def scan_views(view_pos: np.ndarray, start: int, count: int = SCAN_VIEWS) -> np.ndarray:
     """``count`` views spread over the view table by farthest-point selection from ``start``."""
     chosen = [start]
@@ -344,8 +366,8 @@ class LevelRunner:
         use the first."""
         n = self.mesh.devices.size
         return self.start(jax.random.PRNGKey(0), *put(
-            (np.zeros(n, np.int32), np.zeros(n, np.int32), np.zeros(n, bool)),
-            self.batch_sharding))
+            (np.zeros(n, np.int32), np.zeros(n, np.int32), np.zeros(n, np.int32),
+             np.zeros(n, bool)), self.batch_sharding))
 
     def example_obs(self):
         """One unbatched policy observation (to initialise or load actor parameters)."""
@@ -357,12 +379,12 @@ class LevelRunner:
         multi = self.loop.propose_scan(state, self.scan)
         return jax.tree_util.tree_map(lambda a, b: jnp.where(scan, b, a), single, multi)
 
-    def _start(self, rng, cases, nbv, scan):
-        keys = jax.random.split(rng, cases.shape[0])
+    def _start(self, rng, ids, cases, nbv, scan):
+        keys = episode_keys(rng, ids)
         st = jax.vmap(self.loop.env._reset_to)(keys, cases)
         return st, jax.vmap(self._propose)(st, keys, nbv, scan)
 
-    def _cycle(self, actor, st, prop, rng, nbv, use_policy, scan):
+    def _cycle(self, actor, st, prop, rng, ids, nbv, use_policy, scan):
         obs = self.loop.policy_obs(prop)
         logits = jax.vmap(lambda *x: self.agent.actor_net.apply(actor, *x))(
             *(obs[k] for k in OBS_KEYS))
@@ -370,8 +392,7 @@ class LevelRunner:
         confident = jnp.argmax(jnp.where(prop.mask, prop.score, -jnp.inf), -1)
         a = jnp.where(use_policy, policy, confident)
         nxt = jax.vmap(self.loop.env.step)(st, jax.vmap(self.loop.action)(prop, a))
-        keys = jax.random.split(rng, st.reward.shape[0])
-        return nxt, jax.vmap(self._propose)(nxt, keys, nbv, scan), a
+        return nxt, jax.vmap(self._propose)(nxt, episode_keys(rng, ids), nbv, scan), a
 
     def timing(self) -> dict:
         """Seconds per cycle of one env: active perception and grasp generation (+ policy)."""
@@ -417,8 +438,13 @@ def _write_rows(path: pathlib.Path, rows) -> None:
 
 
 def run_level(level: str, scenes, cfg: EvalConfig, runner: LevelRunner, done_rounds: set,
-              recorder=None, progress=None) -> list[dict]:
-    """Every method x every round not in ``done_rounds`` x every case: one batch of envs."""
+              recorder=None, progress=None, partial: pathlib.Path | None = None,
+              deadline: float | None = None) -> list[dict] | None:
+    """Every method x every round not in ``done_rounds`` x every case: one batch of envs.
+
+    Past ``deadline`` (``time.perf_counter`` seconds) the batch's state after the last cycle
+    goes to ``partial`` and None is returned; a later call with the same settings continues
+    from that file (and removes it when the level is done)."""
     from apeg_mjx.scene_gen.scene import target_occlusion
 
     occlusion = [target_occlusion(sc) for sc in scenes]
@@ -435,32 +461,56 @@ def run_level(level: str, scenes, cfg: EvalConfig, runner: LevelRunner, done_rou
     n_dev = runner.mesh.devices.size
     grid = np.concatenate([grid, np.repeat(grid[-1:], -n_real % n_dev, 0)])
     rounds, meth, cases = grid[:, 0], grid[:, 1], grid[:, 2]
-    nbv, use_policy, scan, cases_in = put((
+    ids = episode_ids(rounds, [METHOD_INDEX[methods[m]] for m in meth], cases, len(scenes))
+    nbv, use_policy, scan, cases_in, ids_in = put((
         np.asarray([METHODS[methods[m]][0] for m in meth], np.int32),
         np.asarray([METHODS[methods[m]][1] == "policy" for m in meth]),
         np.asarray([METHODS[methods[m]][2] for m in meth]),
-        np.asarray(cases, np.int32)), runner.batch_sharding)
+        np.asarray(cases, np.int32), ids), runner.batch_sharding)
     scan_motion = _scan_motion(runner)
     # Recorded: the first cases of every method in the first round run.
     rec_meth = np.where(rounds == todo[0], meth, -1)
     rec_meth[n_real:] = -1
     rng = jax.random.PRNGKey(cfg.seed)
-    # Each env's reset key differs (round, method, case), so its depth noise does too.
-    st, prop = runner.start(rng, cases_in, nbv, scan)
-    logs = {"outcome": [], "target": [], "motion": []}
-    for k in range(runner.max_attempts):
+    # Each env's keys come from its (round, method, case), so its depth noise does too.
+    st, prop = runner.start(rng, ids_in, cases_in, nbv, scan)
+    A, n = runner.max_attempts, len(grid)
+    logs = {"outcome": np.zeros((A, n), np.int32), "target": np.zeros((A, n), bool),
+            "motion": np.zeros((A, n), np.float32)}
+    meta = {"level": level, "rounds": todo, "methods": methods, "cases": len(scenes),
+            "seed": cfg.seed, "policy": cfg.policy, "noise": [cfg.noise_a, cfg.noise_b],
+            "max_geom_pairs": cfg.max_geom_pairs, "quick": cfg.quick}
+    first = 0
+    if partial is not None and partial.exists():
+        R = replicated(runner.mesh)
+        (st, prop, logs, first), saved = load_tree(
+            partial, (st, prop, logs, np.zeros((), np.int32)), (runner.batch_sharding,) * 2
+            + (R, R), f"eval: the unfinished level in {partial}")
+        if saved != json.loads(json.dumps(meta)):
+            raise ValueError(f"{partial} holds an unfinished {saved.get('level')} level run with "
+                             f"other settings ({saved}) than this one ({meta}); run with those "
+                             "or remove the file")
+        logs = {k: np.array(v) for k, v in to_host(logs).items()}  # writable copies
+        first = int(to_host(first))
+        if progress is not None:
+            progress(first)
+    for k in range(first, A):
         if recorder is not None:
             recorder.log_cycle(level, k, st, prop, methods, rec_meth, runner)
         st, prop, a = runner.cycle(runner.actor, st, prop, jax.random.fold_in(rng, k + 1),
-                                   nbv, use_policy, scan)
+                                   ids_in, nbv, use_policy, scan)
         info, done = to_host((st.info, st.done))
-        logs["outcome"].append(info["outcome"])
-        logs["target"].append(np.asarray(done))
-        logs["motion"].append(info["motion_time"] + np.where(np.asarray(scan), scan_motion, 0))
+        logs["outcome"][k] = info["outcome"]
+        logs["target"][k] = np.asarray(done)
+        logs["motion"][k] = info["motion_time"] + np.where(np.asarray(scan), scan_motion, 0)
         if recorder is not None:
             recorder.log_outcome(level, k, st, methods, rec_meth, a)
         if progress is not None:
-            progress()
+            progress(1)
+        if (deadline is not None and k + 1 < A and partial is not None
+                and agreed(time.perf_counter() > deadline)):
+            save_tree(partial, (st, prop, logs, np.int32(k + 1)), meta)
+            return None
     rows = []
     for e in range(n_real):
         m = methods[meth[e]]
@@ -468,13 +518,15 @@ def run_level(level: str, scenes, cfg: EvalConfig, runner: LevelRunner, done_rou
         compute = timing["grasp_generation"] + (
             timing["active_perception"] if METHODS[m][0] in (0, 1) and not METHODS[m][2]
             else 0.0)
-        em = episode_metrics([o[e] for o in logs["outcome"]], [t[e] for t in logs["target"]],
-                             [mt[e] for mt in logs["motion"]], compute, runner.max_attempts)
+        em = episode_metrics(logs["outcome"][:, e], logs["target"][:, e],
+                             logs["motion"][:, e], compute, runner.max_attempts)
         sc = scenes[cases[e]]
         rows.append({"level": level, "round": int(rounds[e]), "case": int(cases[e]),
                      "method": m, "instruction": sc.instruction, "keyword": sc.keyword,
                      "objects": len(sc.object_names), "initial_occlusion": occlusion[cases[e]],
                      **em})
+    if partial is not None and is_main_process():
+        partial.unlink(missing_ok=True)
     return rows
 
 
@@ -508,12 +560,18 @@ def run(cfg: EvalConfig, progress: bool = True, actor_params=None,
 
         recorder = Recorder(cfg.record, cfg.record_episodes)
     levels = QUICK_LEVELS if cfg.quick else LEVELS
+    deadline = time.perf_counter() + cfg.time_limit if cfg.time_limit > 0 else None
+    ran, stopped = False, ""
     with Progress(TextColumn("[bold]eval {task.fields[level]}"), BarColumn(), MofNCompleteColumn(),
                   TimeElapsedColumn(), disable=not progress) as bar:
         for i, level in enumerate(cfg.levels):
             done = {int(r["round"]) for r in rows if r["level"] == level}
             if len(done) >= cfg.rounds:
                 continue  # finished before an interrupt: not rerun
+            if ran and deadline is not None and agreed(time.perf_counter() > deadline):
+                stopped = (f"time limit {cfg.time_limit:g} s reached before the {level} level; "
+                           "run the same command again to continue")
+                break
             if cfg.quick:
                 scenes = make_cases(out / "cases" / level, level, 2, cfg.seed + 7 * i,
                                     levels[level])
@@ -534,15 +592,25 @@ def run(cfg: EvalConfig, progress: bool = True, actor_params=None,
                 atomic_write_text(tpath, json.dumps(timing_all, indent=2) + "\n")
             task = bar.add_task("eval", total=runner.max_attempts, level=level)
             rec = recorder if i == 0 else None
-            rows.extend(run_level(level, scenes, cfg, runner, done, rec,
-                                  lambda task=task: bar.update(task, advance=1)))
-            if is_main_process():
-                _write_rows(csv_path, rows)
+            new = run_level(level, scenes, cfg, runner, done, rec,
+                            lambda n, task=task: bar.update(task, advance=n),
+                            out / f"partial_{level}.msgpack", deadline)
             if rec is not None:
                 rec.close()
                 recorder = None
+            if new is None:
+                stopped = (f"time limit {cfg.time_limit:g} s reached in the {level} level; its "
+                           f"state is in {out}/partial_{level}.msgpack: run the same command "
+                           "again to continue")
+                break
+            rows.extend(new)
+            ran = True  # a call always makes progress; later levels wait for the next one
+            if is_main_process():
+                _write_rows(csv_path, rows)
     if recorder is not None:  # nothing was left to run in the first level
         recorder.close()
+    if stopped and is_main_process():
+        print(stopped)  # after the progress bar, which would cut a long line short
     summary = summarize(rows)
     if not is_main_process():
         return summary

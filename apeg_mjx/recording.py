@@ -31,6 +31,7 @@ class Recorder:
         self.rr = rr
         self.path = path
         self.per_method = episodes_per_method
+        self._started = set()  # episodes whose first cycle is logged
         self.rec = rr.RecordingStream("apeg_mjx_eval")
         # Written to a temp file, renamed on close: no half-written recording under the name.
         self.tmp = f"{path}.tmp"
@@ -60,7 +61,8 @@ class Recorder:
                 one, jax.random.PRNGKey(k), jnp.int32(METHODS[methods[meth[e]]][0])))
             self.rec.set_time("cycle", sequence=k)
             sc = runner.scenes[int(np.asarray(st.info["scene"])[e])]
-            if k == 0:
+            if base not in self._started:  # a level continued from a partial starts at k > 0
+                self._started.add(base)
                 self.rec.log(f"{base}/instruction", rr.TextDocument(sc.instruction), static=True)
             obs = jax.device_get(one.obs)
             R = np.asarray(obs.cam_mat)

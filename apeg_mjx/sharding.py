@@ -133,3 +133,61 @@ def is_main_process() -> bool:
     """The process that writes files (process 0)."""
     return jax.process_index() == 0
 
+
+
+def agreed(flag: bool) -> bool:
+    """Process 0's decision on every process (each measures its own clock)."""
+    if jax.process_count() == 1:
+        return flag
+    from jax.experimental import multihost_utils
+
+    return bool(multihost_utils.broadcast_one_to_all(np.asarray(flag)))
+
+
+def save_tree(path, tree, meta: dict | None = None) -> None:
+    """A (sharded, possibly multi-host) pytree gathered to the host and written atomically by
+    process 0 as msgpack ``{leaf index: array}`` (any pytree: mjx.Data too), with ``meta`` (a
+    JSON-able dict) beside the leaves."""
+    import json
+
+    from flax import serialization
+
+    from apeg_mjx.io_utils import atomic_write_bytes
+
+    leaves = {str(i): np.asarray(x) for i, x in enumerate(jax.tree_util.tree_leaves(
+        to_host(tree)))}
+    if meta is not None:
+        leaves["meta"] = json.dumps(meta, sort_keys=True)
+    if is_main_process():
+        atomic_write_bytes(path, serialization.msgpack_serialize(leaves))
+
+
+def load_tree(path, template, shardings, what: str = "checkpoint"):
+    """``(tree, meta)`` from ``save_tree``'s file; every leaf's shape and dtype must match
+    ``template``'s, and the tree is placed with ``shardings`` (a prefix of it), so a file written
+    on one device count loads on another. Errors name ``what``, the file and the bad array."""
+    import json
+    import pathlib
+
+    from flax import serialization
+
+    path = pathlib.Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{what}: no file at {path}")
+    try:
+        saved = serialization.msgpack_restore(path.read_bytes())
+    except Exception as e:
+        raise ValueError(f"{what}: {path} is not a readable checkpoint ({e})") from e
+    meta = json.loads(saved.pop("meta")) if "meta" in saved else None
+    leaves, treedef = jax.tree_util.tree_flatten(template)
+    if len(saved) != len(leaves):
+        raise ValueError(f"{what}: {path} holds {len(saved)} arrays, this configuration "
+                         f"needs {len(leaves)}")
+    restored = []
+    for i, ref in enumerate(leaves):
+        x = np.asarray(saved[str(i)])
+        if x.shape != ref.shape or x.dtype != ref.dtype:
+            raise ValueError(f"{what}: array {i} of {path} is {x.dtype}{list(x.shape)}, this "
+                             f"configuration needs {ref.dtype}{list(ref.shape)}")
+        restored.append(x)
+    return put(jax.tree_util.tree_unflatten(treedef, restored), shardings), meta

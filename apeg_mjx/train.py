@@ -35,9 +35,9 @@ from apeg_mjx.dsac.agent import DSAC, AgentState, DSACConfig
 from apeg_mjx.env import INFEASIBLE, NO_GRASP, SUCCESS, EnvConfig, State
 from apeg_mjx.io_utils import atomic_write_bytes, atomic_write_text, enable_jax_cache
 from apeg_mjx.loop import ClosedLoop, LoopConfig, Proposal
-from apeg_mjx.sharding import (DistConfig, check_divisible, env_sharding, initialize,
-                               is_main_process, make_mesh, put, replicated, to_host,
-                               traced_in_mesh)
+from apeg_mjx.sharding import (DistConfig, agreed, check_divisible, env_sharding, initialize,
+                               is_main_process, load_tree, make_mesh, replicated, save_tree,
+                               to_host, traced_in_mesh)
 
 CHECKPOINT, POLICY, METRICS, CURVE = ("checkpoint.msgpack", "policy.msgpack", "metrics.jsonl",
                                       "learning_curve.png")
@@ -368,17 +368,11 @@ def _check_resume_config(out: pathlib.Path, record: dict) -> None:
                                  f"{old!r}; resume with the same settings or a new --out")
 
 
-def _leaves_dict(tree) -> dict:
-    """A pytree's leaves as {index: numpy array}: msgpack-able for any pytree (mjx.Data too)."""
-    return {str(i): np.asarray(x) for i, x in enumerate(jax.tree_util.tree_leaves(
-        to_host(tree)))}
-
-
 def save_checkpoint(out: pathlib.Path, carry: Carry) -> None:
     """Gathered from every device (and host); written by process 0 only."""
-    leaves, actor = _leaves_dict(carry), to_host(carry.agent.actor)
+    save_tree(out / CHECKPOINT, carry)
+    actor = to_host(carry.agent.actor)
     if is_main_process():
-        atomic_write_bytes(out / CHECKPOINT, serialization.msgpack_serialize(leaves))
         atomic_write_bytes(out / POLICY, serialization.to_bytes(actor))
 
 
@@ -386,25 +380,7 @@ def load_checkpoint(out: pathlib.Path, template: Carry, shardings) -> Carry:
     """The carry saved in OUT/checkpoint.msgpack; shapes and dtypes must match ``template``.
     Placed with ``shardings`` (a prefix of the carry): a checkpoint written on one device count
     resumes on another."""
-    path = out / CHECKPOINT
-    if not path.exists():
-        raise FileNotFoundError(f"--resume: no checkpoint at {path}")
-    try:
-        saved = serialization.msgpack_restore(path.read_bytes())
-    except Exception as e:
-        raise ValueError(f"--resume: {path} is not a readable checkpoint ({e})") from e
-    leaves, treedef = jax.tree_util.tree_flatten(template)
-    if len(saved) != len(leaves):
-        raise ValueError(f"--resume: {path} holds {len(saved)} arrays, this configuration "
-                         f"needs {len(leaves)}")
-    restored = []
-    for i, ref in enumerate(leaves):
-        x = np.asarray(saved[str(i)])
-        if x.shape != ref.shape or x.dtype != ref.dtype:
-            raise ValueError(f"--resume: array {i} of {path} is {x.dtype}{list(x.shape)}, this "
-                             f"configuration needs {ref.dtype}{list(ref.shape)}")
-        restored.append(x)
-    return put(jax.tree_util.tree_unflatten(treedef, restored), shardings)
+    return load_tree(out / CHECKPOINT, template, shardings, "--resume")[0]
 
 
 def write_metrics(out: pathlib.Path, rows: list[dict]) -> None:
@@ -515,7 +491,7 @@ def run(cfg: TrainConfig, dsac: DSACConfig = DSACConfig(), loop_cfg: LoopConfig 
             rows.append(row)
             bar.update(task, advance=1, status=f"grasp success {row['grasp_success_rate']:.2f}  "
                        f"reward {m['reward']:+.2f}  {row['env_steps_per_s']:.1f} env-steps/s")
-            out_of_time = _agreed(cfg.time_limit > 0
+            out_of_time = agreed(cfg.time_limit > 0
                                   and time.perf_counter() - t_loop > cfg.time_limit)
             if (it + 1) % cfg.checkpoint_every == 0 or it + 1 == cfg.iterations or out_of_time:
                 save_checkpoint(out, carry)
@@ -541,15 +517,6 @@ def run(cfg: TrainConfig, dsac: DSACConfig = DSACConfig(), loop_cfg: LoopConfig 
     if is_main_process():
         atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     return carry, rows, summary
-
-
-def _agreed(flag: bool) -> bool:
-    """Process 0's decision on every process (each measures its own clock)."""
-    if jax.process_count() == 1:
-        return flag
-    from jax.experimental import multihost_utils
-
-    return bool(multihost_utils.broadcast_one_to_all(np.asarray(flag)))
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -50,12 +50,24 @@ def quick_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("eval")
     cmd = [sys.executable, "-m", "apeg_mjx.eval", "--quick", "--levels", "moderate",
            "--rounds", "1", "--out", str(out), "--record", str(out / "episodes.rrd")]
-    try:
-        done = subprocess.run(cmd, capture_output=True, text=True, timeout=QUICK_TIMEOUT_S)
-    except subprocess.TimeoutExpired as e:
-        pytest.fail(f"the quick evaluation did not finish in {QUICK_TIMEOUT_S} s; its last "
-                    f"output: {(e.stderr or b'')[-2000:]!r}")
-    assert done.returncode == 0, done.stderr[-3000:]
+
+    def call(extra=()):
+        try:
+            done = subprocess.run(cmd + list(extra), capture_output=True, text=True,
+                                  timeout=QUICK_TIMEOUT_S)
+        except subprocess.TimeoutExpired as e:
+            pytest.fail(f"the quick evaluation did not finish in {QUICK_TIMEOUT_S} s; its last "
+                        f"output: {(e.stderr or b'')[-2000:]!r}")
+        assert done.returncode == 0, done.stderr[-3000:]
+        return done
+
+    # Cut short after its first cycle (a call always runs at least one), then continued.
+    first = call(["--time-limit", "0.001"])
+    partial = out / "partial_moderate.msgpack"
+    assert partial.stat().st_size > 0 and "run the same command again" in first.stdout
+    assert not (out / "episodes.csv").exists()
+    call()
+    assert not partial.exists()
     cfg = EvalConfig(out=str(out), quick=True, levels=("moderate",), rounds=1)
     with (out / "episodes.csv").open() as f:
         summary = summarize(list(csv.DictReader(f)))
@@ -101,11 +113,28 @@ def test_resume_skips_finished_episodes(quick_run, capsys):
     assert (out / "episodes.csv").read_text() == before
 
 
+def test_episode_keys_depend_on_the_episode_alone():
+    import jax
+    import numpy as np
+
+    from apeg_mjx.eval import episode_ids, episode_keys
+
+    grid = np.array([(r, m, c) for r in range(5) for m in range(len(METHODS)) for c in range(10)])
+    ids = episode_ids(grid[:, 0], grid[:, 1], grid[:, 2], 10)
+    assert len(set(ids.tolist())) == len(grid)  # unique per (round, method, case)
+    rng = jax.random.PRNGKey(0)
+    full = np.asarray(episode_keys(rng, ids))
+    some = np.array([7, 123, 3, 299])  # another batch: other episodes, other order
+    assert np.array_equal(np.asarray(episode_keys(rng, ids[some])), full[some])
+
+
 def test_bad_flags_are_clear_errors(capsys, tmp_path):
     assert main(["--methods", "apeg", "magic"]) == 2
     assert "'magic' is not one of" in capsys.readouterr().err
     assert main(["--cases", "/nonexistent", "--levels", "moderate", "--out", "/tmp/x"]) == 2
     assert "no case files" in capsys.readouterr().err
+    assert main(["--time-limit", "-1"]) == 2
+    assert "EvalConfig.time_limit" in capsys.readouterr().err
     bad = tmp_path / "policy.msgpack"
     bad.write_bytes(b"not a checkpoint")
     from apeg_mjx.eval import load_policy

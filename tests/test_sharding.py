@@ -74,8 +74,9 @@ def eval_start(case_dir: pathlib.Path, devices: int) -> dict:
     n = EVAL_CASES + (-EVAL_CASES % devices)
     cases = np.arange(n) % len(scenes)
     nbv, scan = np.zeros(n, np.int32), np.zeros(n, bool)
+    ids = np.arange(n, dtype=np.int32)  # keys follow the episode id, not the batch size
     st, prop = runner.start(jax.random.PRNGKey(3), *put(
-        (cases.astype(np.int32), nbv, scan), runner.batch_sharding))
+        (ids, cases.astype(np.int32), nbv, scan), runner.batch_sharding))
     st, prop = jax.device_get((st, prop))
     keep = slice(0, EVAL_CASES)
     return {"score": prop.score[keep], "mask": prop.mask[keep], "view": prop.view[keep],
