@@ -6,6 +6,8 @@ Measures, on this machine:
    in MuJoCo C) for 20- and 30-object scenes over several seeds, after warming the per-process
    asset memo (``object_asset`` for every catalog model; its time is reported on its own, so the
    settle times exclude asset loading), and the time of ``scene_xml`` (MJCF build) of each scene.
+1b. A scene bank (``scene_set``, the arrangements of one object set that train settles at
+   set-up): ``--bank`` scenes in one process and in ``--bank-workers`` processes, checked equal.
 2. coacd per concave catalog model: a cold run (``run_coacd``, no cache) and a cached lookup
    (``decompose``, which must hit the cache shipped with the package), and their ratio.
 3. MJX on one 20- and one 30-object scene (seed 0, collision primitives only): ``put_model``
@@ -18,6 +20,7 @@ Run (from the repository root):
 
     python experiments/bench_scene_gen.py
     python experiments/bench_scene_gen.py --seeds 3 --coacd-models 5 --mjx-steps 50 --json out.json
+    python experiments/bench_scene_gen.py --seeds 1 --skip-coacd --bank 40 --bank-objects 10
 """
 
 from __future__ import annotations
@@ -42,7 +45,7 @@ from apeg_mjx.io_utils import atomic_write_text
 from apeg_mjx.scene_gen.assets import object_asset
 from apeg_mjx.scene_gen.catalog import builtin_catalog, model_mesh
 from apeg_mjx.scene_gen.decompose import CoacdParams, decompose, run_coacd
-from apeg_mjx.scene_gen.scene import SceneConfig, build_spec, generate_scene, scene_xml
+from apeg_mjx.scene_gen.scene import SceneConfig, build_spec, generate_scene, scene_set, scene_xml
 
 SCENE_SIZES = (20, 30)
 C_STEPS = 2000
@@ -127,6 +130,25 @@ def print_scenes(warmup_s: float, scenes: dict) -> None:
         a, b = r["build_settle_s"], r["scene_xml_s"]
         table.add_row(n, str(a["n"]), f"{a['mean']:.2f}", f"{a['min']:.2f}", f"{a['max']:.2f}",
                       f"{b['mean']:.3f}", f"{b['min']:.3f}", f"{b['max']:.3f}")
+    console.print(table)
+
+
+def bench_bank(count: int, objects: int, workers: int) -> dict:
+    """``scene_set`` of ``count`` scenes in one process vs ``workers`` processes."""
+    serial, one_s = timed(scene_set, objects, range(count), workers=1)
+    parallel, many_s = timed(scene_set, objects, range(count), workers=workers)
+    if serial != parallel:
+        raise RuntimeError("scene_set gave other scenes in parallel than in one process")
+    return {"scenes": count, "objects": objects, "workers": workers, "one_process_s": one_s,
+            "workers_s": many_s, "speedup": one_s / many_s}
+
+
+def print_bank(r: dict) -> None:
+    table = Table(title="Scene bank (scene_set): one process vs a process pool, same scenes")
+    for col in ("scenes", "objects", "workers", "1 process s", "pool s", "speedup"):
+        table.add_column(col, justify="right")
+    table.add_row(str(r["scenes"]), str(r["objects"]), str(r["workers"]),
+                  f"{r['one_process_s']:.1f}", f"{r['workers_s']:.1f}", f"{r['speedup']:.2f}x")
     console.print(table)
 
 
@@ -254,8 +276,13 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--num-envs", type=int, default=2, help="MJX batch size (default 2)")
     p.add_argument("--max-geom-pairs", type=int, nargs="+", default=[0, 64],
                    help="MJX broadphase limits to compare, 0 = unlimited (default 0 64)")
+    p.add_argument("--bank", type=int, default=40, help="scenes in the scene-bank timing (0 = skip)")
+    p.add_argument("--bank-objects", type=int, default=10, help="objects per bank scene")
+    p.add_argument("--bank-workers", type=int, default=0, help="processes (0 = one per core)")
     p.add_argument("--json", default=None, metavar="PATH", help="also write the results as JSON")
     args = p.parse_args(argv)
+    if args.bank < 0 or args.bank_objects < 1 or args.bank_workers < 0:
+        p.error("--bank must be >= 0, --bank-objects >= 1, --bank-workers >= 0")
     if args.seeds < 1 or args.mjx_steps < 1 or args.num_envs < 1:
         p.error("--seeds, --mjx-steps and --num-envs must be at least 1")
     if args.coacd_models is not None and args.coacd_models < 0:
@@ -273,6 +300,10 @@ def main(argv=None) -> dict:
     results["asset_warmup_s"] = warmup_s
     results["scenes"] = bench_scenes(args.seeds)
     print_scenes(warmup_s, results["scenes"])
+    if args.bank:
+        results["bank"] = bench_bank(args.bank, args.bank_objects,
+                                     args.bank_workers or os.cpu_count() or 1)
+        print_bank(results["bank"])
 
     if not args.skip_coacd:
         results["coacd"] = bench_coacd(args.coacd_models)

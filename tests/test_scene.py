@@ -9,7 +9,7 @@ import pytest
 from apeg_mjx.scene_gen import language
 from apeg_mjx.scene_gen.case_file import CaseFileError, format_case, read_case, write_case
 from apeg_mjx.scene_gen.scene import (PENETRATION_TOLERANCE, SceneConfig, SceneGenerationError,
-                                      build_spec, generate_scene, scene_xml,
+                                      build_spec, generate_scene, scene_set, scene_xml,
                                       target_occlusion)
 
 REST_DISPLACEMENT = 0.005  # m: a settled object moves less than this in the next 0.5 s
@@ -77,6 +77,18 @@ def test_same_seed_same_scene_byte_for_byte(moderate_scene, catalog):
     assert format_case(again) == format_case(moderate_scene)
     other = generate_scene(SceneConfig(objects=20, seed=1))
     assert other != moderate_scene
+
+
+def test_scene_set_shares_one_object_set_and_is_the_same_in_parallel():
+    serial = scene_set(5, [3, 4, 5, 6], workers=1)
+    parallel = scene_set(5, [3, 4, 5, 6], workers=2)  # spawned processes
+    assert serial == parallel
+    assert {s.object_names for s in serial} == {serial[0].object_names}
+    assert serial[0] == generate_scene(SceneConfig(objects=5, seed=3))
+    assert serial[1] == generate_scene(SceneConfig(objects=5, seed=4),
+                                       object_names=serial[0].object_names)
+    with pytest.raises(ValueError, match="scene_set workers=0"):
+        scene_set(5, [1], workers=0)
 
 
 def test_case_file_round_trip(severe_scene, tmp_path):
