@@ -51,7 +51,7 @@ from apeg_mjx.dsac.agent import OBS_KEYS
 from apeg_mjx.env import INFEASIBLE, NO_GRASP, SUCCESS
 from apeg_mjx.io_utils import atomic_write_bytes, atomic_write_text, enable_jax_cache
 from apeg_mjx.sharding import (DistConfig, agreed, env_sharding, initialize, is_main_process,
-                               load_tree, make_mesh, put, replicated, save_tree, to_host,
+                               load_tree, make_mesh, put, save_tree, to_host,
                                traced_in_mesh)
 
 METHODS = {  # name -> (next-view rule index into loop.NBV_MODES, grasp choice, scan)
@@ -482,16 +482,20 @@ def run_level(level: str, scenes, cfg: EvalConfig, runner: LevelRunner, done_rou
             "max_geom_pairs": cfg.max_geom_pairs, "quick": cfg.quick}
     first = 0
     if partial is not None and partial.exists():
-        R = replicated(runner.mesh)
-        (st, prop, logs, first), saved = load_tree(
-            partial, (st, prop, logs, np.zeros((), np.int32)), (runner.batch_sharding,) * 2
-            + (R, R), f"eval: the unfinished level in {partial}")
-        if saved != json.loads(json.dumps(meta)):
-            raise ValueError(f"{partial} holds an unfinished {saved.get('level')} level run with "
-                             f"other settings ({saved}) than this one ({meta}); run with those "
-                             "or remove the file")
-        logs = {k: np.array(v) for k, v in to_host(logs).items()}  # writable copies
-        first = int(to_host(first))
+        # Env states and proposals are the (sharded) tree; the host-side logs and the cycle
+        # reached travel in the file's metadata (the same on every process).
+        (st, prop), saved = load_tree(partial, (st, prop), runner.batch_sharding,
+                                      f"eval: the unfinished level in {partial}")
+        saved = saved or {}
+        if saved.get("settings") != json.loads(json.dumps(meta)):
+            raise ValueError(f"{partial} holds an unfinished level run with other settings "
+                             f"({saved.get('settings')}) than this one ({meta}); run with "
+                             "those or remove the file")
+        first = int(saved["cycle"])
+        logs = {k: np.asarray(saved["logs"][k], v.dtype) for k, v in logs.items()}
+        bad = [k for k, v in logs.items() if v.shape != (A, n)]
+        if bad:
+            raise ValueError(f"{partial}: logs {bad} are not {A} cycles x {n} episodes")
         if progress is not None:
             progress(first)
     for k in range(first, A):
@@ -509,7 +513,8 @@ def run_level(level: str, scenes, cfg: EvalConfig, runner: LevelRunner, done_rou
             progress(1)
         if (deadline is not None and k + 1 < A and partial is not None
                 and agreed(time.perf_counter() > deadline)):
-            save_tree(partial, (st, prop, logs, np.int32(k + 1)), meta)
+            save_tree(partial, (st, prop), {"settings": meta, "cycle": k + 1,
+                                            "logs": {n: v.tolist() for n, v in logs.items()}})
             return None
     rows = []
     for e in range(n_real):
