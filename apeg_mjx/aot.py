@@ -51,3 +51,28 @@ def compile_concurrently(jobs: Mapping[Hashable, Callable[[dict], "jax.stages.Lo
     log(f"lowered and compiled {len(jobs)} programs in {time.perf_counter() - start:.1f} s "
         f"({workers} compiles at a time)")
     return done
+
+
+
+def memory_gib(compiled) -> dict | None:
+    """XLA's estimate of a compiled program's device memory in GiB: ``arguments`` (inputs it
+    reads; unused ones are pruned by jit), ``outputs``, ``donated`` (outputs written over donated
+    inputs), ``temporaries`` and ``peak`` = arguments + outputs - donated + temporaries; None
+    where the backend reports none."""
+    try:
+        m = compiled.memory_analysis()
+    except Exception:  # backends without buffer statistics
+        return None
+    if m is None:
+        return None
+    g = {k: v / 2 ** 30 for k, v in (
+        ("arguments", m.argument_size_in_bytes), ("outputs", m.output_size_in_bytes),
+        ("donated", m.alias_size_in_bytes), ("temporaries", m.temp_size_in_bytes))}
+    g["peak"] = g["arguments"] + g["outputs"] - g["donated"] + g["temporaries"]
+    return g
+
+
+def peak_gib(compiled) -> float | None:
+    """``memory_gib(compiled)["peak"]``, or None."""
+    g = memory_gib(compiled)
+    return None if g is None else g["peak"]

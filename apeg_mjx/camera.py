@@ -25,12 +25,23 @@ def pixel_rays(camera: CameraConfig) -> tuple[np.ndarray, np.ndarray]:
 
 
 def render_depth(mx, data, cam_pos, cam_mat, rays_cam, z_per_m, geom_object, geomgroup,
-                 near: float, far: float, resolution: int):
-    """(depth (H, W) float32 m, seg (H, W) int32) from a camera at world (cam_pos, cam_mat)."""
+                 near: float, far: float, resolution: int, chunks: int = 1):
+    """(depth (H, W) float32 m, seg (H, W) int32) from a camera at world (cam_pos, cam_mat).
+
+    ``chunks`` > 1 casts the pixels in that many blocks one after another (``lax.map``): the
+    same image, with about 1 / chunks of the ray-geom temporaries, which at thousands of envs
+    per device are most of the render's memory."""
     from mujoco import mjx
 
     dirs = jnp.asarray(rays_cam) @ cam_mat.T  # camera -> world
-    dist, geom = jax.vmap(lambda v: mjx.ray(mx, data, cam_pos, v, geomgroup))(dirs)
+
+    def cast(v):
+        return mjx.ray(mx, data, cam_pos, v, geomgroup)
+
+    if chunks > 1:
+        dist, geom = jax.lax.map(cast, dirs, batch_size=-(-dirs.shape[0] // chunks))
+    else:
+        dist, geom = jax.vmap(cast)(dirs)
     depth = jnp.where(dist >= 0, dist * jnp.asarray(z_per_m), 0.0)
     valid = (depth >= near) & (depth <= far)
     depth = jnp.where(valid, depth, 0.0)

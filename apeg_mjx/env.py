@@ -63,6 +63,9 @@ class EnvConfig:
     hold_seconds: float = field(0.10, "simulated hold time after the lift")
     collision_checks: int = field(8, "waypoints checked on each kinematic move")
     collision_depth: float = field(0.002, "penetration that counts as a collision, m")
+    render_chunks: int = field(8, "pixel blocks a depth image is cast in, one after another "
+                               "(the same image): more blocks, less memory (about 1/k of the "
+                               "ray temporaries); 8 rendered 1.8x faster than 1 on a 2-core CPU")
 
     def __post_init__(self):
         check_choice("EnvConfig.impl", self.impl, ("jax", "warp"))
@@ -72,6 +75,7 @@ class EnvConfig:
         for name in ("approach_seconds", "close_seconds", "lift_seconds", "hold_seconds"):
             check_range(f"EnvConfig.{name}", getattr(self, name), 0.01, 5.0)
         check_range("EnvConfig.collision_checks", self.collision_checks, 1, 64)
+        check_range("EnvConfig.render_chunks", self.render_chunks, 1, 4096)
 
 
 @struct.dataclass
@@ -151,14 +155,16 @@ class GraspEnv:
         mx = self.mx
         self.forward = jax.jit(lambda d: _depending_on(mjx.forward(mx, d), d.qpos))
         self.physics_step = jax.jit(lambda d: mjx.step(mx, d))
-        self.observe = jax.jit(self.observe)
+        self.observe = jax.jit(self.observe, static_argnames="chunks")
         self.ik = jax.jit(self.ik)
         self._reset_to = jax.jit(self._reset_to)
         self._kinematic_move = jax.jit(self._kinematic_move)
 
     # --- observation ------------------------------------------------------------------------
 
-    def observe(self, data, rng=None) -> Observation:
+    def observe(self, data, rng=None, chunks: int | None = None) -> Observation:
+        """The wrist camera's noisy (with ``rng``) depth and segmentation at ``data``'s arm pose,
+        cast in ``chunks`` pixel blocks (default ``EnvConfig.render_chunks``)."""
         from mujoco import mjx
 
         d = mjx.kinematics(self.mx, data)
@@ -167,7 +173,7 @@ class GraspEnv:
         pos, mat = d.cam_xpos[cam], d.cam_xmat[cam]
         depth, seg = render_depth(self.mx, d, pos, mat, self.rays, self.z_per_m, w.geom_object,
                                   RAY_GEOMGROUP, w.camera.near, w.camera.far,
-                                  w.camera.resolution)
+                                  w.camera.resolution, chunks or self.cfg.render_chunks)
         if rng is not None and (w.camera.noise_a > 0 or w.camera.noise_b > 0):
             depth = add_depth_noise(rng, depth, w.camera.noise_a, w.camera.noise_b)
         return Observation(depth, seg, pos, mat)

@@ -356,7 +356,10 @@ class LevelRunner:
         self.mesh = mesh if mesh is not None else make_mesh(1)
         E = env_sharding(self.mesh)
         self.batch_sharding = E
-        self.cycle = jax.jit(traced_in_mesh(self._cycle, self.mesh), out_shardings=(E, E, E))
+        # The env states and proposals are donated (each cycle overwrites them): one copy of a
+        # level's batch is resident, not two.
+        self.cycle = jax.jit(traced_in_mesh(self._cycle, self.mesh), out_shardings=(E, E, E),
+                             donate_argnums=(1, 2))
         self.start = jax.jit(traced_in_mesh(self._start, self.mesh), out_shardings=(E, E))
         # One env's active perception (volumes, view, gains): timed, and shown in recordings.
         self.perceive_one = jax.jit(self.loop.perceive)

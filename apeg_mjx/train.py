@@ -174,8 +174,11 @@ class Trainer:
         env = self.loop.env
         self._step = jax.vmap(env.step)
         self._propose = jax.vmap(self.loop.propose)
+        # The carry is donated: XLA writes the new env states and replay buffer over the old
+        # ones, so one copy of them is resident, not two (callers must not reuse a carry they
+        # passed in).
         self.iterate = jax.jit(traced_in_mesh(self._iterate, self.mesh),
-                               out_shardings=(self.carry_sharding, R, E))
+                               out_shardings=(self.carry_sharding, R, E), donate_argnums=0)
         self.start = jax.jit(traced_in_mesh(self._start, self.mesh), out_shardings=(E, E))
         self.init = jax.jit(traced_in_mesh(self._init, self.mesh), out_shardings=self.carry_sharding)
         self.compile_seconds = None  # set once the programs are compiled ahead of time
@@ -324,7 +327,10 @@ class Trainer:
             tsr, grasps, succ, cycles = [], 0, 0, []
             for r in range(rounds):
                 env, prop = self.start(jax.random.PRNGKey(seed + r), True)
-                c = carry.replace(env=env, prop=prop)
+                # A copy of the agent and buffer: iterate donates its carry, and the caller's
+                # (and the next round's) must stay intact.
+                c = jax.tree_util.tree_map(jnp.copy, carry.replace(env=None, prop=None)).replace(
+                    env=env, prop=prop)
                 alive = np.ones(self.cfg.num_envs, bool)
                 hit = np.zeros(self.cfg.num_envs, bool)
                 n_cycles = np.zeros(self.cfg.num_envs, int)

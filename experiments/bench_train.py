@@ -24,7 +24,7 @@ import jax.numpy as jnp
 from rich.console import Console
 from rich.table import Table
 
-from apeg_mjx.aot import compile_concurrently
+from apeg_mjx.aot import compile_concurrently, memory_gib
 from apeg_mjx.io_utils import enable_jax_cache, write_benchmark_json
 from apeg_mjx.sharding import make_mesh
 from apeg_mjx.train import TRAIN, Trainer, TrainConfig
@@ -65,7 +65,9 @@ def time_iterations(run, init, iterate, compile_s: float, reps: int, updates: in
         carry, m, _ = iterate(carry, mode)
     jax.block_until_ready(carry)
     sec = (time.perf_counter() - t0) / reps
+    mem = memory_gib(iterate) or {}  # iterate is the compiled program (Trainer.install)
     return {"devices": devices, "num_envs": num_envs, "objects": objects,
+            "iterate_peak_gib": mem.get("peak"), "iterate_donated_gib": mem.get("donated"),
             "updates_per_iteration": updates, "compile_s": compile_s,
             "first_iteration_s": first, "iteration_s": sec, "env_steps_per_s": num_envs / sec,
             "grasp_successes": int(m["grasp_successes"]), "grasps": int(m["grasps"])}
@@ -118,7 +120,7 @@ def main(argv=None):
     t = Table(title=f"train iteration throughput, {jax.devices()[0].device_kind}, "
                     f"{args.objects} objects, {args.updates} updates/iteration")
     for col in ("devices", "envs", "compile s", "first iteration s", "iteration s", "env-steps/s",
-                "vs linear from row 1", "scaling efficiency"):
+                "vs linear from row 1", "scaling efficiency", "peak GiB (donated)"):
         t.add_column(col, justify="right")
     for r in rows:
         linear = base["env_steps_per_s"] * r["num_envs"] / base["num_envs"]
@@ -127,7 +129,9 @@ def main(argv=None):
         t.add_row(str(r["devices"]), str(r["num_envs"]), f"{r['compile_s']:.1f}",
                   f"{r['first_iteration_s']:.1f}",
                   f"{r['iteration_s']:.2f}", f"{r['env_steps_per_s']:.1f}",
-                  f"{r['env_steps_per_s'] / linear:.2f}", f"{eff:.2f}")
+                  f"{r['env_steps_per_s'] / linear:.2f}", f"{eff:.2f}",
+                  "-" if r["iterate_peak_gib"] is None
+                  else f"{r['iterate_peak_gib']:.2f} ({r['iterate_donated_gib']:.2f})")
     console.print(t)
 
 

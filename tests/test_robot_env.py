@@ -51,10 +51,17 @@ def test_depth_and_segmentation_match_mujoco_c(moderate_scene, view_q):
     mujoco.mj_forward(m, d)
     rays, z_per_m = pixel_rays(world.camera)
     cam = world.camera_id
-    depth, seg = jax.jit(lambda dx: render_depth(
-        world.mx, dx, dx.cam_xpos[cam], dx.cam_xmat[cam], rays, z_per_m, world.geom_object,
-        RAY_GEOMGROUP, world.camera.near, world.camera.far, world.camera.resolution))(
-        mjx.put_data(m, d))
+    def render(chunks):
+        return jax.jit(lambda dx: render_depth(
+            world.mx, dx, dx.cam_xpos[cam], dx.cam_xmat[cam], rays, z_per_m, world.geom_object,
+            RAY_GEOMGROUP, world.camera.near, world.camera.far, world.camera.resolution,
+            chunks))(mjx.put_data(m, d))
+
+    depth, seg = render(1)
+    # Cast in 5 blocks (4096 pixels do not split evenly): the same image, bit for bit.
+    depth5, seg5 = render(5)
+    np.testing.assert_array_equal(np.asarray(depth5), np.asarray(depth))
+    np.testing.assert_array_equal(np.asarray(seg5), np.asarray(seg))
     depth, seg = np.asarray(depth).ravel(), np.asarray(seg).ravel()
     R, p = d.cam_xmat[cam].reshape(3, 3), d.cam_xpos[cam]
     gid = np.zeros(1, np.int32)
