@@ -15,6 +15,7 @@ and grasp attempts/s estimated as 1 / (physics steps per grasp x mj_step time).
     python experiments/bench_env.py                                  # CPU: batches 2 and 8
     python experiments/bench_env.py --batch 256 1024 2048 --grasp-batch 256 1024   # a GPU
     python experiments/bench_env.py --objects 20:2048 30:2,256,2048 --grasp-batch 256
+    python experiments/bench_env.py --objects 30:2048 --grasp-batch 2048 --memory-only  # sizing
 
 No persistent compilation cache is used: compile times are cold.
 """
