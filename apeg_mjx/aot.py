@@ -53,7 +53,6 @@ def compile_concurrently(jobs: Mapping[Hashable, Callable[[dict], "jax.stages.Lo
     return done
 
 
-
 def memory_gib(compiled) -> dict | None:
     """XLA's estimate of a compiled program's device memory in GiB: ``arguments`` (inputs it
     reads; unused ones are pruned by jit), ``outputs``, ``donated`` (outputs written over donated

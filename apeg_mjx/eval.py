@@ -356,8 +356,8 @@ class LevelRunner:
         self.mesh = mesh if mesh is not None else make_mesh(1)
         E = env_sharding(self.mesh)
         self.batch_sharding = E
-        # The env states and proposals are donated (each cycle overwrites them): one copy of a
-        # level's batch is resident, not two.
+        # The env states and proposals are donated (each cycle overwrites them): the inputs
+        # the cycle reads are written in place; callers must not reuse what they passed in.
         self.cycle = jax.jit(traced_in_mesh(self._cycle, self.mesh), out_shardings=(E, E, E),
                              donate_argnums=(1, 2))
         self.start = jax.jit(traced_in_mesh(self._start, self.mesh), out_shardings=(E, E))

@@ -174,9 +174,9 @@ class Trainer:
         env = self.loop.env
         self._step = jax.vmap(env.step)
         self._propose = jax.vmap(self.loop.propose)
-        # The carry is donated: XLA writes the new env states and replay buffer over the old
-        # ones, so one copy of them is resident, not two (callers must not reuse a carry they
-        # passed in).
+        # The carry is donated: the inputs the iteration reads (replay buffer, the env state it
+        # uses) are written in place (0.05 of 1.04 GiB at 2 envs, bench_train); callers must
+        # not reuse a carry they passed in.
         self.iterate = jax.jit(traced_in_mesh(self._iterate, self.mesh),
                                out_shardings=(self.carry_sharding, R, E), donate_argnums=0)
         self.start = jax.jit(traced_in_mesh(self._start, self.mesh), out_shardings=(E, E))

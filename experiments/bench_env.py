@@ -108,8 +108,8 @@ def prepare_world(n_objects: int, batches, grasp_batches, pairs: int, view_q,
         cfg.approach_seconds, cfg.close_seconds, cfg.lift_seconds, cfg.hold_seconds))
     ref = c_reference(world, view_q, steps_per_grasp)
     # The env's own jitted helpers: traced once for every batch size and program.
-    # The chained step overwrites its input state: one state resident, not two (a 30-object
-    # state at 2048 envs is tens of GB).
+    # Donated, though jit passes the step only the inputs it reads (0.1 of 17 GiB at 30 objects x
+    # 2048 envs): what keeps memory down is dropping the reset state first (time_world).
     phys = jax.jit(jax.vmap(env.physics_step), donate_argnums=0)
     phys_kept = jax.jit(jax.vmap(env.physics_step))  # --memory-reference only
     obs = jax.jit(jax.vmap(env.observe))
