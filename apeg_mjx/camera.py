@@ -55,3 +55,29 @@ def add_depth_noise(rng, depth, a: float, b: float):
     std = a + b * depth ** 2
     noisy = depth + std * jax.random.normal(rng, depth.shape)
     return jnp.where(depth > 0, noisy, 0.0)
+
+
+def render_depth_c(world, qpos):
+    """MuJoCo C's view of the same camera (``mj_multiRay``, one CPU thread), the reference for
+    ``render_depth``: (depth (H, W) float32 m, seg (H, W) int32, cam_pos (3,), cam_mat (3, 3))
+    with the world's qpos set to ``qpos``; world frame, same conventions as ``render_depth``."""
+    import mujoco
+
+    from apeg_mjx.world import RAY_GEOMGROUP
+
+    m, d = world.model, mujoco.MjData(world.model)
+    d.qpos[:] = qpos
+    mujoco.mj_forward(m, d)
+    R, p = d.cam_xmat[world.camera_id].reshape(3, 3).copy(), d.cam_xpos[world.camera_id].copy()
+    camera = world.camera
+    rays, z_per_m = pixel_rays(camera)
+    n = len(rays)
+    dist, gid = np.zeros(n), np.zeros(n, np.int32)
+    mujoco.mj_multiRay(m, d, p, (rays @ R.T).ravel(), np.array(RAY_GEOMGROUP, np.uint8), 1, -1,
+                       gid, dist, None, n, mujoco.mjMAXVAL)
+    depth = np.where(dist >= 0, dist * z_per_m, 0.0)
+    depth = np.where((depth >= camera.near) & (depth <= camera.far), depth, 0.0)
+    seg = np.where((depth > 0) & (gid >= 0), world.geom_object[np.maximum(gid, 0)], -1)
+    res = camera.resolution
+    return (depth.reshape(res, res).astype(np.float32), seg.reshape(res, res).astype(np.int32),
+            p, R)

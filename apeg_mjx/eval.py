@@ -218,7 +218,8 @@ def table1_md(summary, levels, timing, policy_note: str = "") -> str:
             if s:
                 lines.append(f"| {m} | {lv} | {_fmt(s['TSR'])} | {_fmt(s['AGM'])} | "
                              f"{_fmt(s['GSR'])} | {_fmt(s['ACT'])} | {s['episodes']} |")
-    lines += ["", "Mean ± std over rounds. Per-cycle compute time (one env, this machine): "
+    lines += ["", "Mean ± std over rounds. Per-cycle compute time (one env, on the machine that "
+              "ran the level; timing.json): "
               + ", ".join(f"{k} {v * 1000:.1f} ms" for k, v in timing.items()), ""]
     if policy_note:
         lines += [f"Policy of apeg: {policy_note}", ""]
@@ -613,22 +614,28 @@ def run(cfg: EvalConfig, progress: bool = True, actor_params=None,
                 break
             rows.extend(new)
             ran = True  # a call always makes progress; later levels wait for the next one
-            if is_main_process():
+            if is_main_process():  # tables too: a process killed in the next level loses none
                 _write_rows(csv_path, rows)
+                _write_tables(out, cfg, rows, summarize(rows), timing_all, actor_params)
     if recorder is not None:  # nothing was left to run in the first level
         recorder.close()
     if stopped and is_main_process():
         print(stopped)  # after the progress bar, which would cut a long line short
     summary = summarize(rows)
-    if not is_main_process():
-        return summary
+    if is_main_process():
+        _write_tables(out, cfg, rows, summary, timing_all, actor_params)
+    return summary
+
+
+def _write_tables(out: pathlib.Path, cfg: EvalConfig, rows, summary, timing_all,
+                  actor_params) -> None:
+    """Tables I and II and the figures from the episodes so far (atomic writes)."""
     levels_run = [lv for lv in cfg.levels if any(r["level"] == lv for r in rows)]
     timing = {k: v for lv in levels_run for k, v in timing_all.get(lv, {}).items()}
     atomic_write_text(out / "table1.md", table1_md(summary, levels_run, timing,
                                                    _policy_note(cfg, actor_params)))
     atomic_write_text(out / "table2.md", table2_md(summary, levels_run))
     figures(out, rows)
-    return summary
 
 
 def _policy_note(cfg: EvalConfig, actor_params) -> str:

@@ -185,3 +185,22 @@ def generate_grasps(region_pts, region_mask, scene_pts, scene_mask, cam_pos,
     score = jnp.where(ok, score, 0.0)
     pos = jnp.where(jnp.isfinite(pos), pos, 0.0)
     return pos, rot, width, score, ok
+
+
+def best_region(points, valid, region_masks, region_tiers, cam_pos,
+                cfg: GraspConfig = GraspConfig()):
+    """Candidates of one of several regions: (region index, pos, rot, width, score, mask) as
+    ``generate_grasps``. ``region_masks`` (R, P); ``region_tiers`` (R,) ints, lower first: the
+    lowest tier with a valid candidate wins, within it the region whose best candidate is the
+    most confident; region 0 if none has one.
+
+    The regions are generated one after another (``lax.map``), so trying R of them costs R
+    times the time of one but not R times the memory.
+    """
+    out = jax.lax.map(lambda m: generate_grasps(points, m, points, valid, cam_pos, cfg),
+                      region_masks)
+    score, mask = out[3], out[4]
+    best = jnp.max(jnp.where(mask, score, -1.0), axis=-1)  # confidence is in [0, 1]
+    rank = jnp.where(best >= 0, best - 2.0 * jnp.asarray(region_tiers), -jnp.inf)
+    pick = jnp.where(jnp.any(best >= 0), jnp.argmax(rank), 0)
+    return (pick,) + tuple(x[pick] for x in out)

@@ -45,14 +45,56 @@ def heatmap(seg, object_scores):
     return jnp.where(seg >= 0, jnp.asarray(object_scores)[jnp.maximum(seg, 0)], 0.0)
 
 
+def _visible_counts(valid, seg_flat, num_objects: int):
+    """Valid points seen of each object (N,)."""
+    return jnp.zeros(num_objects, jnp.int32).at[jnp.maximum(seg_flat, 0)].add(
+        (valid & (seg_flat >= 0)).astype(jnp.int32))
+
+
 def target_region(points, valid, seg_flat, object_scores, num_objects: int):
     """The top-ranked visible object and its local cloud (a mask over the image's points).
 
+    Ranked by relevance score; among equally relevant objects (several match the keyword) the
+    one with the most visible points, the easiest to grasp and to see.
     Returns (object index, -1 if no object is visible; mask (P,) of its valid points).
     """
-    seen = jnp.zeros(num_objects, jnp.int32).at[jnp.maximum(seg_flat, 0)].add(
-        (valid & (seg_flat >= 0)).astype(jnp.int32))
-    ranked = jnp.where(seen > 0, jnp.asarray(object_scores), -jnp.inf)
-    best = jnp.argmax(ranked)
-    best = jnp.where(jnp.any(seen > 0), best, -1)
+    seen = _visible_counts(valid, seg_flat, num_objects)
+    scores = jnp.asarray(object_scores)
+    top = jnp.max(jnp.where(seen > 0, scores, -jnp.inf))
+    tier = (seen > 0) & (scores >= top - 1e-6)
+    best = jnp.where(jnp.any(seen > 0), jnp.argmax(jnp.where(tier, seen, -1)), -1)
     return best, valid & (seg_flat == best)
+
+
+def grasp_regions(points, valid, seg_flat, object_scores, num_objects: int,
+                  declutter_radius: float):
+    """The regions the grasp module chooses from (``grasping.best_region``), with their tiers:
+
+    0. the target region (``target_region``), tier 0;
+    1. the next equally relevant visible object (another object matching the keyword), tier 0;
+    2. the object (not 0) with the most points within ``declutter_radius`` (m, world) of the
+       target's centroid, tier 1, used when no target gives a grasp: clearing a neighbour is
+       how a blocked or hidden target is reached.
+    Returns (object index (3,), -1 where there is none; masks (3, P) of their valid points;
+    tiers (3,)).
+    Without them a target boxed in by its neighbours gave "no grasp" at every cycle while the
+    scene never changed: in the H200 run of experiments/results/eval_h200_moderate, moderate
+    case 0 ("Grasp a green": an apple among neighbours, a free banana) lost 290 of its 297
+    attempts so, and case 6 232 of 261 to a wrench seen by 8 points beside a tape roll seen by
+    166 (equally relevant objects were then ranked by index, not by what is visible).
+    """
+    seen = _visible_counts(valid, seg_flat, num_objects)
+    scores = jnp.asarray(object_scores)
+    first, region0 = target_region(points, valid, seg_flat, object_scores, num_objects)
+    ids = jnp.arange(num_objects)
+    same = (seen > 0) & (ids != first) & (scores >= scores[jnp.maximum(first, 0)] - 1e-6)
+    second = jnp.where(jnp.any(same) & (first >= 0), jnp.argmax(jnp.where(same, seen, -1)), -1)
+    n0 = jnp.maximum(jnp.sum(region0), 1)
+    centre = jnp.sum(jnp.where(region0[:, None], points, 0.0), 0) / n0
+    near = valid & (seg_flat >= 0) & (seg_flat != first) & \
+        (jnp.sum((points - centre) ** 2, -1) <= declutter_radius ** 2)
+    close = _visible_counts(near, seg_flat, num_objects)
+    blocker = jnp.where(jnp.any(close > 0) & (first >= 0), jnp.argmax(close), -1)
+    objects = jnp.stack([first, second, blocker])
+    masks = valid[None] & (seg_flat[None] == objects[:, None]) & (objects[:, None] >= 0)
+    return objects, masks, jnp.array([0, 0, 1], jnp.int32)

@@ -24,8 +24,8 @@ from apeg_mjx import perception, raycast
 from apeg_mjx.config import check_choice, check_range, field
 from apeg_mjx.dsac.networks import canonical_grasp_points, grasp_as_points
 from apeg_mjx.env import EnvConfig, GraspAction, GraspEnv, scene_bank
-from apeg_mjx.grasping import GraspConfig, farthest_point_sampling, generate_grasps
-from apeg_mjx.grounding import MetadataGrounder, target_region
+from apeg_mjx.grasping import GraspConfig, best_region, farthest_point_sampling
+from apeg_mjx.grounding import MetadataGrounder, grasp_regions
 from apeg_mjx.views import ViewConfig, view_table
 from apeg_mjx.world import World
 
@@ -38,11 +38,14 @@ class LoopConfig:
                      "random, fixed (stay at the start view)", choices=NBV_MODES)
     cloud_points: int = field(128, "points of the target's local cloud fed to the policy")
     gain_rays: int = field(16, "rays per side of each candidate view's gain image")
+    declutter_radius: float = field(0.08, "when no target gives a grasp, grasp the object with "
+                                    "the most points within this distance of it, m")
 
     def __post_init__(self):
         check_choice("LoopConfig.nbv", self.nbv, NBV_MODES)
         check_range("LoopConfig.cloud_points", self.cloud_points, 8, 4096)
         check_range("LoopConfig.gain_rays", self.gain_rays, 2, 128)
+        check_range("LoopConfig.declutter_radius", self.declutter_radius, 0.0, 0.4)
 
 
 @struct.dataclass
@@ -61,7 +64,7 @@ class Proposal:
     width: jax.Array  # (K,) m
     score: jax.Array  # (K,) generator confidence in [0, 1]
     mask: jax.Array  # (K,) valid candidates
-    target: jax.Array  # () object index of the region, -1 = none visible
+    target: jax.Array  # () object the candidates are on (the target or a neighbour), -1 = none
     view: jax.Array  # () index into the view table of the next view
 
 
@@ -130,11 +133,14 @@ class ClosedLoop:
         return vol, best, gains
 
     def candidates(self, points, valid, seg_flat, scores, cam_pos, view) -> Proposal:
-        """Target region, its local cloud and the grasp candidates from world points (P, 3)."""
-        tgt, region = target_region(points, valid, seg_flat, scores,
-                                               self.env.world.num_objects)
-        pos, rot, width, score, mask = generate_grasps(points, region, points, valid, cam_pos,
-                                                       self.grasp)
+        """Grasp region, its local cloud and the grasp candidates from world points (P, 3):
+        the target's or another matching object's, else a neighbour's (``grasp_regions``)."""
+        objects, masks, tiers = grasp_regions(points, valid, seg_flat, scores,
+                                              self.env.world.num_objects,
+                                              self.cfg.declutter_radius)
+        pick, pos, rot, width, score, mask = best_region(points, valid, masks, tiers, cam_pos,
+                                                         self.grasp)
+        tgt, region = objects[pick], masks[pick]
         idx = farthest_point_sampling(points, region, self.cfg.cloud_points)
         n = jnp.maximum(jnp.sum(region), 1)
         centre = jnp.sum(jnp.where(region[:, None], points, 0.0), 0) / n

@@ -22,21 +22,20 @@ import time
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 from rich.console import Console
 from rich.table import Table
 
 from apeg_mjx import raycast
 from apeg_mjx.assets import ur5e_robotiq as robot
-from apeg_mjx.camera import pixel_rays
+from apeg_mjx.camera import render_depth_c
 from apeg_mjx.grounding import MetadataGrounder
 from apeg_mjx.ik import MinkIK, look_at
 from apeg_mjx.io_utils import atomic_write_text
 from apeg_mjx.perception import perception_step
 from apeg_mjx.scene_gen.scene import SceneConfig, generate_scene
 from apeg_mjx.views import ViewConfig, view_table
-from apeg_mjx.world import RAY_GEOMGROUP, build_world, initial_qpos
+from apeg_mjx.world import build_world, initial_qpos
 
 PAPER_SECONDS = 0.071
 console = Console(width=int(os.environ.get("COLUMNS", 150)))
@@ -48,22 +47,9 @@ def observation(camera):
     world = build_world(scene, camera)
     view = MinkIK(camera).solve(robot.CAMERA_SITE, [0, 0, 0.5], look_at([0, 0, 0.5], [0, 0, 0]),
                                 robot.HOME_Q)
-    m, d = world.model, mujoco.MjData(world.model)
-    d.qpos[:] = initial_qpos(world, view.q)
-    mujoco.mj_forward(m, d)
-    R, p = d.cam_xmat[world.camera_id].reshape(3, 3).copy(), d.cam_xpos[world.camera_id].copy()
-    rays, z_per_m = pixel_rays(camera)
-    n = len(rays)
-    dist, gid = np.zeros(n), np.zeros(n, np.int32)
-    mujoco.mj_multiRay(m, d, p, (rays @ R.T).ravel(), np.array(RAY_GEOMGROUP, np.uint8), 1, -1,
-                       gid, dist, None, n, mujoco.mjMAXVAL)
-    depth = np.where(dist >= 0, dist * z_per_m, 0.0)
-    depth = np.where((depth >= camera.near) & (depth <= camera.far), depth, 0.0)
-    seg = np.where((depth > 0) & (gid >= 0), world.geom_object[np.maximum(gid, 0)], -1)
-    res = camera.resolution
+    depth, seg, p, R = render_depth_c(world, initial_qpos(world, view.q))
     scores = MetadataGrounder().scores(scene.keyword, scene.object_names)
-    return (depth.reshape(res, res).astype(np.float32), seg.reshape(res, res).astype(np.int32),
-            camera.intrinsics, p, R, scores, scene.keyword)
+    return depth, seg, camera.intrinsics, p, R, scores, scene.keyword
 
 
 def reference_time(obs, views, rays, grid) -> float:

@@ -72,3 +72,68 @@ def test_fps_spreads_seeds():
     rand = np.asarray(pts)[:8]
     dr = np.linalg.norm(rand[:, None] - rand[None], axis=-1) + np.eye(8) * 9
     assert len(set(idx.tolist())) == 8 and d.min() > dr.min()
+
+
+def _seg_of(pts, ok, boxes):
+    """Object index per point: the box (centre, half) it lies on, -1 for the table or a miss."""
+    seg = -np.ones(len(pts), np.int32)
+    for i, (c, h) in enumerate(boxes):
+        inside = np.all(np.abs(pts - np.asarray(c)) <= np.asarray(h) + 1e-4, axis=1)
+        seg[ok & inside & (pts[:, 2] > 0.003)] = i
+    return seg
+
+
+def test_a_boxed_in_target_falls_back_to_clearing_a_neighbour():
+    """A target walled in on all four sides has no collision-free grasp; the grasp module then
+    grasps the neighbour with the most points near it (tier 1), never a far object."""
+    from apeg_mjx.grounding import grasp_regions
+
+    target = ((0.0, 0.0, 0.02), (0.02, 0.02, 0.02))
+    walls = [((0.04, 0.0, 0.03), (0.012, 0.06, 0.03)), ((-0.04, 0.0, 0.03), (0.012, 0.06, 0.03)),
+             ((0.0, 0.074, 0.025), (0.028, 0.012, 0.025)),
+             ((0.0, -0.074, 0.025), (0.028, 0.012, 0.025))]
+    far = ((0.2, 0.2, 0.02), (0.02, 0.02, 0.02))
+    boxes = [target] + walls + [far]
+    eye = np.array([0.0, 0.0, 0.5])
+    pts, ok, _ = _observe(boxes, eye, (0, 0, 0), res=96)
+    seg = _seg_of(pts, ok, boxes)
+    scores = np.array([1.0, 0.1, 0.1, 0.1, 0.1, 0.1], np.float32)
+    P, V = jnp.asarray(pts, jnp.float32), jnp.asarray(ok)
+    objects, masks, tiers = jax.jit(lambda p, v, s, sc: grasp_regions(p, v, s, sc, 6, 0.08))(
+        P, V, jnp.asarray(seg), jnp.asarray(scores))
+    objects = np.asarray(objects)
+    assert objects[0] == 0 and objects[1] == -1  # one target; nothing else matches
+    assert objects[2] in (1, 2)  # the most visible wall, not the far box
+    assert not np.asarray(masks)[1].any()
+    alone = GEN(P, masks[0], P, V, jnp.asarray(eye, jnp.float32))[4]
+    assert not np.asarray(alone).any()  # walled in: the target has no grasp of its own
+    pick, pos, rot, width, score, mask = jax.jit(grasping.best_region)(
+        P, V, masks, tiers, jnp.asarray(eye, jnp.float32))
+    assert int(pick) == 2 and np.asarray(mask).any()
+    wall = boxes[int(objects[2])]
+    best = int(np.argmax(np.where(np.asarray(mask), np.asarray(score), -1)))
+    assert np.all(np.abs(np.asarray(pos)[best][:2] - np.asarray(wall[0][:2]))
+                  <= np.asarray(wall[1][:2]) + 0.01)  # the grasp is on that wall
+
+
+def test_equally_relevant_targets_rank_by_visibility_then_grasp_confidence():
+    """Two objects match the keyword: the target region is the more visible one, but the grasp
+    goes to the one with the more confident candidate (both tier 0)."""
+    from apeg_mjx.grounding import grasp_regions
+
+    small = ((-0.08, 0.0, 0.015), (0.015, 0.015, 0.015))  # a cube the gripper closes on
+    big = ((0.08, 0.0, 0.03), (0.06, 0.06, 0.03))  # wider than the stroke: edge grasps only
+    boxes = [small, big]
+    eye = np.array([0.0, 0.0, 0.5])
+    pts, ok, _ = _observe(boxes, eye, (0, 0, 0), res=96)
+    seg = _seg_of(pts, ok, boxes)
+    assert (seg == 1).sum() > (seg == 0).sum()
+    P, V = jnp.asarray(pts, jnp.float32), jnp.asarray(ok)
+    objects, masks, tiers = grasp_regions(P, V, jnp.asarray(seg), jnp.ones(2, jnp.float32), 2,
+                                          0.08)
+    assert list(np.asarray(objects)[:2]) == [1, 0]  # the bigger, more visible one first
+    pick, *_ = grasping.best_region(P, V, masks, tiers, jnp.asarray(eye, jnp.float32))
+    gens = [GEN(P, masks[i], P, V, jnp.asarray(eye, jnp.float32)) for i in range(2)]
+    best = [float(np.max(np.where(np.asarray(g[4]), np.asarray(g[3]), -1))) for g in gens]
+    assert best[1] > best[0] + 0.1  # the cube's grasps beat the wide box's edge grasps
+    assert int(pick) == 1
