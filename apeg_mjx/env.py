@@ -110,6 +110,16 @@ class State:
     info: dict
 
 
+def robot_geom_masks(m) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Bool masks (ngeom,) of a world model's geoms: the robot's, the arm links' (robot, not
+    gripper) and the table's (world body): what ``GraspEnv`` counts as a collision."""
+    robot_body = np.zeros(m.nbody, bool)
+    robot_body[m.body(robot.PREFIX + "base").id:] = True  # the robot is attached last
+    gripper_first = m.body(robot.GRIPPER + "base_mount").id
+    robot_geom = robot_body[m.geom_bodyid]
+    return robot_geom, robot_geom & (m.geom_bodyid < gripper_first), m.geom_bodyid == 0
+
+
 class GraspEnv:
     """One env over a ``World`` and a bank of scene arrangements of the same objects."""
 
@@ -134,12 +144,8 @@ class GraspEnv:
         self.rays, self.z_per_m = pixel_rays(world.camera)
         self.ik = make_jax_ik(world.camera, robot.PINCH_SITE)
         self.dt = float(m.opt.timestep)
-        robot_body = np.zeros(m.nbody, bool)
-        robot_body[m.body(robot.PREFIX + "base").id:] = True  # the robot is attached last
-        gripper_first = m.body(robot.GRIPPER + "base_mount").id
-        self.robot_geom = jnp.asarray(robot_body[m.geom_bodyid])
-        self.arm_geom = jnp.asarray(robot_body[m.geom_bodyid] & (m.geom_bodyid < gripper_first))
-        self.table_geom = jnp.asarray(m.geom_bodyid == 0)
+        self.robot_geom, self.arm_geom, self.table_geom = (
+            jnp.asarray(g) for g in robot_geom_masks(m))
         self.finger_act = m.actuator(robot.GRIPPER + "fingers_actuator").id
         self.arm_act = jnp.asarray([m.actuator(robot.PREFIX + a).id for a in (
             "shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")])
