@@ -5,9 +5,10 @@ chosen view and observe. Style of mujoco_playground / brax: ``reset(rng) -> Stat
 ``step(state, action) -> State`` are pure and jittable for one env; ``BatchedGraspEnv`` vmaps
 them.
 
-Grasp execution (documented simplification): moves between poses far apart (view -> pre-grasp,
-lift -> next view) are kinematic: the arm is placed at the target joints, with the straight
-joint-space path checked for collisions at ``collision_checks`` waypoints. The approach (10 cm
+Grasp execution (documented simplification): moves between poses far apart (view -> the
+episode's start joints -> pre-grasp with ``via_start``, lift -> next view) are kinematic: the
+arm is placed at the target joints, with the straight joint-space path checked for collisions
+at ``collision_checks`` waypoints. The approach (10 cm
 along the gripper axis), closing, lift (15 cm up) and hold are simulated in MJX: the arm is driven
 kinematically (its joint positions and velocities prescribed every physics step along the
 straight joint path; heavy armature keeps the engine's arm motion equal to the prescribed one,
@@ -63,6 +64,10 @@ class EnvConfig:
     hold_seconds: float = field(0.10, "simulated hold time after the lift")
     collision_checks: int = field(8, "waypoints checked on each kinematic move")
     collision_depth: float = field(0.002, "penetration that counts as a collision, m")
+    via_start: bool = field(True, "reach each grasp from the episode's start joints (the IK "
+                            "seed, and a via point of the move from the view); the direct "
+                            "route left 0.25 of the picks infeasible, this 0.08 "
+                            "(experiments/infeasible_by_view.py)")
     render_chunks: int = field(8, "pixel blocks a depth image is cast in, one after another "
                                "(the same image): more blocks, less memory (about 1/k of the "
                                "ray temporaries); 8 rendered 1.8x faster than 1 on a 2-core CPU")
@@ -280,18 +285,30 @@ class GraspEnv:
         cfg = self.cfg
         data = state.data
         q_now = data.qpos[self.arm_qadr]
+        # The episode's start joints (in the loop the highest view, above the table): seeded
+        # from a low view the IK lands in arm configurations whose approach sweeps the scene
+        # (experiments/infeasible_by_view.py).
+        q_start = self.bank_qpos[state.info["scene"]][self.arm_qadr]
+        q_seed = q_start if cfg.via_start else q_now
         approach = action.rot[:, 2]
         pre = action.pos - cfg.approach_distance * approach
         lift = action.pos + jnp.array([0.0, 0.0, cfg.lift_height])
-        # One vmapped IK (one compile) for pre-grasp, grasp and lift, all seeded from q_now.
+        # One vmapped IK (one compile) for pre-grasp, grasp and lift, all from one seed.
         qs, oks, _, _ = jax.vmap(self.ik, in_axes=(None, 0, None))(
-            q_now, jnp.stack([pre, action.pos, lift]), action.rot)
+            q_seed, jnp.stack([pre, action.pos, lift]), action.rot)
         q_pre, q_grasp, q_lift = qs[0], qs[1], qs[2]
         reachable = jnp.all(oks)
         # The fingers open fully (to the 85 mm stroke, while the arm travels) for every
         # approach; the grasp width serves the candidate generator's stroke check.
         z0 = data.qpos[self.object_qadr + 2]
-        d, hit_move = self._kinematic_move(data, q_now, q_pre)
+        if cfg.via_start:
+            d, hit_up = self._kinematic_move(data, q_now, q_start)
+            d, hit_down = self._kinematic_move(d, q_start, q_pre)
+            hit_move = hit_up | hit_down
+            route = (q_now, q_start, q_pre)
+        else:
+            d, hit_move = self._kinematic_move(data, q_now, q_pre)
+            route = (q_now, q_pre)
         opening = GRIPPER_OPEN
         d = d.replace(ctrl=d.ctrl.at[self.finger_act].set(opening))
         d, hit_sim = self._simulate(
@@ -324,7 +341,7 @@ class GraspEnv:
         d = self.forward(d)
         removed = state.info["removed"] | (success & (jnp.arange(self.world.num_objects) == grasped))
         target_hit = success & state.info["targets"][grasped]
-        motion = jnp.where(feasible, self.motion_time(q_now, q_pre, q_grasp, q_lift, action.view_q),
+        motion = jnp.where(feasible, self.motion_time(*route, q_grasp, q_lift, action.view_q),
                            self.motion_time(q_now, action.view_q))
         rng, obs_rng = jax.random.split(state.info["rng"])
         info = {**state.info, "rng": rng, "removed": removed, "grasps": state.info["grasps"] + 1,

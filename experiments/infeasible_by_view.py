@@ -15,8 +15,9 @@ candidate is then checked the way ``GraspEnv.step`` would execute it, without ph
   simulates that part; objects do not move here);
 
 and beside it the same candidate with the IK seeded from the start view (the highest) and the
-transit through the start view (view -> start -> pre-grasp), to see whether such a route would
-remove the infeasible picks. Rows are grouped by view elevation.
+transit through the start view (view -> start -> pre-grasp): the route the env takes since
+``EnvConfig.via_start`` (default True), the direct one before. Rows are grouped by view
+elevation.
 
     python experiments/infeasible_by_view.py --level moderate --cases 10 \
         --json experiments/results/infeasible_by_view_moderate.json
