@@ -367,6 +367,29 @@ class GraspEnv:
         return out.replace(metrics=metrics)
 
 
+# The fields of an mjx.Data that physics reads (MuJoCo's mjSTATE_FULLPHYSICS and the user
+# inputs); every other field is recomputed from them by the next kinematics / forward / step.
+DATA_INPUTS = ("time", "qpos", "qvel", "act", "history", "qacc_warmstart", "plugin_state", "ctrl",
+               "qfrc_applied", "xfrc_applied", "eq_active", "mocap_pos", "mocap_quat",
+               "userdata")
+
+
+def compact_state(state: State) -> State:
+    """``state`` with its mjx.Data cut to ``DATA_INPUTS`` (a dict): what a saved state needs.
+    For eval's 300 moderate envs (20 objects) the whole Data is 1.73 GB, the inputs 0.98 MB
+    (severe, 30 objects: 2.63 GB, 1.35 MB; sizes of ``mjx.make_data``): the contact and
+    constraint arrays are nearly all of it."""
+    return state.replace(data={k: getattr(state.data, k) for k in DATA_INPUTS
+                               if hasattr(state.data, k)})
+
+
+def expand_state(compact: State, template: State) -> State:
+    """``compact_state``'s inverse on a ``template`` state of the same shapes: its Data with the
+    saved inputs. The other fields keep the template's values until the next env step
+    recomputes them (GraspEnv reads none of them before; eval's resume test checks it)."""
+    return compact.replace(data=template.data.replace(**compact.data))
+
+
 def _depending_on(tree, x):
     """``tree`` unchanged, every leaf made to depend on the traced ``x``.
 

@@ -48,7 +48,7 @@ import numpy as np
 
 from apeg_mjx.config import add_flags, check_range, field, from_flags
 from apeg_mjx.dsac.agent import OBS_KEYS
-from apeg_mjx.env import INFEASIBLE, NO_GRASP, SUCCESS
+from apeg_mjx.env import INFEASIBLE, NO_GRASP, SUCCESS, compact_state, expand_state
 from apeg_mjx.io_utils import atomic_write_bytes, atomic_write_text, enable_jax_cache
 from apeg_mjx.sharding import (DistConfig, agreed, env_sharding, initialize, is_main_process,
                                load_tree, make_mesh, put, save_tree, to_host,
@@ -488,8 +488,12 @@ def run_level(level: str, scenes, cfg: EvalConfig, runner: LevelRunner, done_rou
     if partial is not None and partial.exists():
         # Env states and proposals are the (sharded) tree; the host-side logs and the cycle
         # reached travel in the file's metadata (the same on every process).
-        (st, prop), saved = load_tree(partial, (st, prop), runner.batch_sharding,
-                                      f"eval: the unfinished level in {partial}")
+        # Only the physics inputs of the env states are kept (compact_state), so that the file
+        # is small enough to move between machines: with the whole mjx.Data it was 1.7 GB.
+        (small, prop), saved = load_tree(partial, (compact_state(st), prop),
+                                         runner.batch_sharding,
+                                         f"eval: the unfinished level in {partial}")
+        st = expand_state(small, st)
         saved = saved or {}
         if saved.get("settings") != json.loads(json.dumps(meta)):
             raise ValueError(f"{partial} holds an unfinished level run with other settings "
@@ -517,8 +521,9 @@ def run_level(level: str, scenes, cfg: EvalConfig, runner: LevelRunner, done_rou
             progress(1)
         if (deadline is not None and k + 1 < A and partial is not None
                 and agreed(time.perf_counter() > deadline)):
-            save_tree(partial, (st, prop), {"settings": meta, "cycle": k + 1,
-                                            "logs": {n: v.tolist() for n, v in logs.items()}})
+            save_tree(partial, (compact_state(st), prop),
+                      {"settings": meta, "cycle": k + 1,
+                       "logs": {n: v.tolist() for n, v in logs.items()}})
             return None
     rows = []
     for e in range(n_real):

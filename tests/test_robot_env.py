@@ -163,6 +163,25 @@ def test_grasp_box_succeeds_empty_table_fails(box_env, view_q):
     assert not np.any(seg[0] == 0) and np.any(seg[1] == 0)
 
 
+def test_a_state_cut_to_its_physics_inputs_steps_the_same(box_env, view_q):
+    """What eval's partial file keeps (``compact_state``): expanded on a template state whose
+    other Data fields are stale (a fresh reset's), the next grasp step gives the same state,
+    bit for bit, as the whole state did."""
+    from apeg_mjx.env import compact_state, expand_state
+
+    keys = jax.random.split(jax.random.PRNGKey(2), 2)
+    state = box_env.step(box_env.reset(keys),
+                         _action([[0.2, 0.15, 0.025], [0.05, 0.0, 0.025]], view_q))
+    small = compact_state(state)
+    assert sum(x.size for x in jax.tree_util.tree_leaves(small.data)) < 0.2 * sum(
+        x.size for x in jax.tree_util.tree_leaves(state.data))
+    again = expand_state(small, box_env.reset(keys))
+    act = _action([[0.05, 0.0, 0.025], [0.2, 0.15, 0.025]], view_q)
+    a, b = box_env.step(state, act), box_env.step(again, act)
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
 def test_unreachable_grasp_is_infeasible_and_nan_resets_only_its_env(box_env, view_q):
     from apeg_mjx.env import INFEASIBLE
 
