@@ -386,7 +386,8 @@ def compact_state(state: State) -> State:
 def expand_state(compact: State, template: State) -> State:
     """``compact_state``'s inverse on a ``template`` state of the same shapes: its Data with the
     saved inputs. The other fields keep the template's values until the next env step
-    recomputes them (GraspEnv reads none of them before; eval's resume test checks it)."""
+    recomputes them: GraspEnv.step reads none of them first, so it steps such a state as it
+    steps the whole one, bit for bit (tests/test_robot_env.py checks it)."""
     return compact.replace(data=template.data.replace(**compact.data))
 
 
