@@ -15,6 +15,7 @@ one is a "no grasp" at that cycle) and of the chosen region. No physics: whether
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import pathlib
@@ -39,21 +40,35 @@ from apeg_mjx.world import build_world, initial_qpos
 console = Console(width=int(os.environ.get("COLUMNS", 160)))
 
 
+@functools.partial(jax.jit, static_argnames=("num_objects", "radius", "grasp"))
+def propose(depth, seg, K, cam_pos, cam_mat, scores, num_objects: int, radius: float,
+            grasp: GraspConfig):
+    """The closed loop's grasp proposal (``ClosedLoop.candidates``' regions and pick) on one
+    rendered view, jitted once per world size: (objects, masks, tiers, valid candidates of the
+    target region alone, pick, pos, rot, score, mask)."""
+    pts, valid = raycast.depth_to_points(depth, K, cam_pos, cam_mat)
+    objects, masks, tiers = grasp_regions(pts, valid, seg.reshape(-1), scores, num_objects,
+                                          radius)
+    alone = generate_grasps(pts, masks[0], pts, valid, cam_pos, grasp)[4]
+    pick, pos, rot, _, score, mask = best_region(pts, valid, masks, tiers, cam_pos, grasp)
+    return objects, masks, tiers, alone, pick, pos, rot, score, mask
+
+
+def propose_at(world, qpos, scores, radius: float, grasp: GraspConfig):
+    """``propose`` on MuJoCo C's render (``camera.render_depth_c``) of ``world`` at ``qpos``."""
+    depth, seg, p, R = render_depth_c(world, qpos)
+    f32 = functools.partial(jnp.asarray, dtype=jnp.float32)
+    return propose(f32(depth), jnp.asarray(seg), f32(world.camera.intrinsics), f32(p), f32(R),
+                   f32(scores), world.num_objects, radius, grasp)
+
+
 def case_row(scene, radius: float, grasp: GraspConfig) -> dict:
     world = build_world(scene)
     views = view_table(ViewConfig(), world.camera)
     start = views.joints[int(np.argmax(views.positions[:, 2]))]  # the loop's start view
-    depth, seg, p, R = render_depth_c(world, initial_qpos(world, start))
-    cam = world.camera
-    pts, valid = raycast.depth_to_points(jnp.asarray(depth), jnp.asarray(cam.intrinsics,
-                                                                          jnp.float32),
-                                         jnp.asarray(p, jnp.float32), jnp.asarray(R, jnp.float32))
-    seg = jnp.asarray(seg).reshape(-1)
     scores = MetadataGrounder().scores(scene.keyword, scene.object_names)
-    objects, masks, tiers = grasp_regions(pts, valid, seg, scores, world.num_objects, radius)
-    cam_pos = jnp.asarray(p, jnp.float32)
-    alone = generate_grasps(pts, masks[0], pts, valid, cam_pos, grasp)[4]
-    pick, _, _, _, score, mask = best_region(pts, valid, masks, tiers, cam_pos, grasp)
+    objects, masks, tiers, alone, pick, _, _, score, mask = propose_at(
+        world, initial_qpos(world, start), scores, radius, grasp)
     names = [scene.object_names[int(o)] if o >= 0 else "-" for o in np.asarray(objects)]
     return {"keyword": scene.keyword, "targets": [scene.object_names[t] for t in scene.target_ids],
             "initial_occlusion": target_occlusion(scene),

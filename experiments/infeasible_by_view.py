@@ -37,18 +37,17 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from apeg_mjx import raycast
 from apeg_mjx.assets import ur5e_robotiq as robot
-from apeg_mjx.camera import render_depth_c
 from apeg_mjx.env import EnvConfig, robot_geom_masks
 from apeg_mjx.eval import LEVELS, load_cases
-from apeg_mjx.grasping import best_region
-from apeg_mjx.grounding import MetadataGrounder, grasp_regions
+from apeg_mjx.grasping import GraspConfig
+from apeg_mjx.grounding import MetadataGrounder
 from apeg_mjx.ik import make_jax_ik
 from apeg_mjx.io_utils import atomic_write_text
 from apeg_mjx.loop import LoopConfig
 from apeg_mjx.views import ViewConfig, view_table
 from apeg_mjx.world import build_world, initial_qpos
+from grasp_regions import propose_at  # experiments/: the same jitted proposal
 
 console = Console(width=int(os.environ.get("COLUMNS", 160)))
 
@@ -83,8 +82,6 @@ def case_rows(scene, ik, cfg: EnvConfig, radius: float, views) -> list[dict]:
     qpos = initial_qpos(world)
     check = PathCheck(world, qpos, cfg)
     scores = MetadataGrounder().scores(scene.keyword, scene.object_names)
-    cam = world.camera
-    K = jnp.asarray(cam.intrinsics, jnp.float32)
     start = int(np.argmax(views.positions[:, 2]))
     q_start = views.joints[start]
     rows = []
@@ -92,13 +89,7 @@ def case_rows(scene, ik, cfg: EnvConfig, radius: float, views) -> list[dict]:
         q_view = views.joints[v]
         q = qpos.copy()
         q[world.arm_qadr] = q_view
-        depth, seg, p, R = render_depth_c(world, q)
-        pts, valid = raycast.depth_to_points(jnp.asarray(depth), K, jnp.asarray(p, jnp.float32),
-                                             jnp.asarray(R, jnp.float32))
-        objects, masks, tiers = grasp_regions(pts, valid, jnp.asarray(seg).reshape(-1), scores,
-                                              world.num_objects, radius)
-        _, pos, rot, _, score, mask = best_region(pts, valid, masks, tiers,
-                                                  jnp.asarray(p, jnp.float32))
+        *_, pos, rot, score, mask = propose_at(world, q, scores, radius, GraspConfig())
         rel = views.positions[v] - np.asarray(ViewConfig().centre)
         row = {"view": v, "elevation_deg": float(np.degrees(np.arcsin(rel[2] / np.linalg.norm(
             rel)))), "candidate": bool(np.any(mask))}
