@@ -6,6 +6,13 @@ many-core host. Tracing and lowering are Python and hold the GIL: run concurrent
 slow each other down (H100 host, 16 cores, three training iterations of 64 / 256 / 1024 envs
 lowered in three threads: 293 s for the first to finish, against about 100 s for one alone), so
 they run one after another here and only the XLA compiles overlap.
+
+On the 2-core CPU (jax 0.10.2) the full test suite died twice in a row with a segmentation
+fault inside JAX's persistent-cache write (``executable.serialize()``) of a program compiled
+in a pool thread while the main thread lowered the next one; the same tests run on their own
+passed (also under gdb). With ``workers=1`` nothing runs in another thread: each program is
+compiled (and written to the cache) in the calling thread as soon as it is lowered, which is
+what ``default_workers`` gives on a CPU backend, where parallel compiles gain little anyway.
 """
 
 from __future__ import annotations
@@ -31,6 +38,8 @@ def compile_concurrently(jobs: Mapping[Hashable, Callable[[dict], "jax.stages.Lo
     """
     if workers < 1:
         raise ValueError(f"compile_concurrently: workers must be >= 1, got {workers}")
+    if workers == 1:
+        return _compile_in_this_thread(jobs, log)
 
     def compile_one(key, lowered):
         t0 = time.perf_counter()
@@ -51,6 +60,30 @@ def compile_concurrently(jobs: Mapping[Hashable, Callable[[dict], "jax.stages.Lo
     log(f"lowered and compiled {len(jobs)} programs in {time.perf_counter() - start:.1f} s "
         f"({workers} compiles at a time)")
     return done
+
+
+def _compile_in_this_thread(jobs, log) -> dict:
+    start, lowered, done = time.perf_counter(), {}, {}
+    for key, make_lowered in jobs.items():
+        t0 = time.perf_counter()
+        lowered[key] = make_lowered(lowered)
+        t1 = time.perf_counter()
+        compiled = lowered[key].compile()
+        done[key] = compiled, time.perf_counter() - t1
+        log(f"lowered {key}: {t1 - t0:.1f} s, compiled: {done[key][1]:.1f} s")
+    log(f"lowered and compiled {len(jobs)} programs in {time.perf_counter() - start:.1f} s "
+        "(one after another, in this thread)")
+    return done
+
+
+def default_workers(requested: int, programs: int) -> int:
+    """``requested`` compiles at once, or for 0 (auto): 1 on a CPU backend (see the module
+    docstring), else one per program."""
+    if requested < 0:
+        raise ValueError(f"compile workers must be >= 0 (0 = auto), got {requested}")
+    if requested:
+        return requested
+    return 1 if jax.default_backend() == "cpu" else max(programs, 1)
 
 
 def memory_gib(compiled) -> dict | None:

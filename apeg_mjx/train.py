@@ -32,7 +32,8 @@ from flax import serialization, struct
 from apeg_mjx.config import add_flags, check_choice, check_range, field, from_flags
 from apeg_mjx.dsac import replay
 from apeg_mjx.dsac.agent import DSAC, AgentState, DSACConfig
-from apeg_mjx.env import INFEASIBLE, NO_GRASP, SUCCESS, EnvConfig, State
+from apeg_mjx.env import (INFEASIBLE, NO_GRASP, SUCCESS, EnvConfig, State, compact_state,
+                          expand_state)
 from apeg_mjx.io_utils import atomic_write_bytes, atomic_write_text, enable_jax_cache
 from apeg_mjx.loop import ClosedLoop, LoopConfig, Proposal
 from apeg_mjx.sharding import (DistConfig, agreed, check_divisible, env_sharding, initialize,
@@ -70,8 +71,9 @@ class TrainConfig:
                        "--replot makes it later from metrics.jsonl)")
     time_limit: float = field(0.0, "stop (with a checkpoint) after this many seconds of "
                               "iterations; 0 = none. Continue later with --resume")
-    compile_workers: int = field(2, "programs (init, iterate, start) compiled at once before "
-                                 "the first iteration; XLA frees the GIL while it compiles")
+    compile_workers: int = field(0, "programs (init, iterate, start) compiled at once before "
+                                 "the first iteration (XLA frees the GIL while it compiles); "
+                                 "0 = auto: 1 on a CPU (apeg_mjx/aot.py says why), else 3")
     scene_workers: int = field(0, "processes settling the scene bank at set-up (the same "
                                "scenes for any count); 0 = one per CPU core, at most 16")
 
@@ -91,7 +93,7 @@ class TrainConfig:
         check_range("TrainConfig.max_geom_pairs", self.max_geom_pairs, 0, 4096)
         check_range("TrainConfig.checkpoint_every", self.checkpoint_every, 1, 10 ** 7)
         check_range("TrainConfig.time_limit", self.time_limit, 0.0, 1e7)
-        check_range("TrainConfig.compile_workers", self.compile_workers, 1, 64)
+        check_range("TrainConfig.compile_workers", self.compile_workers, 0, 64)
         check_range("TrainConfig.scene_workers", self.scene_workers, 0, 256)
 
     @property
@@ -210,13 +212,15 @@ class Trainer:
         self.compile_seconds = secs
         return secs
 
-    def compile(self, workers: int = 2, heldout: bool = True, log=print) -> dict:
-        """Compiles ahead of time (up to ``workers`` XLA compiles at once) and installs the
-        programs; returns each one's compile seconds. Idempotent."""
-        from apeg_mjx.aot import compile_concurrently
+    def compile(self, workers: int = 0, heldout: bool = True, log=print) -> dict:
+        """Compiles ahead of time (up to ``workers`` XLA compiles at once; 0 = auto, see
+        ``aot.default_workers``) and installs the programs; returns each one's compile
+        seconds. Idempotent."""
+        from apeg_mjx.aot import compile_concurrently, default_workers
 
         if self.compile_seconds is None:
-            self.install(compile_concurrently(self.compile_jobs(heldout), workers, log))
+            jobs = self.compile_jobs(heldout)
+            self.install(compile_concurrently(jobs, default_workers(workers, len(jobs)), log))
         return self.compile_seconds
 
     def _reset(self, rng, heldout):
@@ -375,8 +379,10 @@ def _check_resume_config(out: pathlib.Path, record: dict) -> None:
 
 
 def save_checkpoint(out: pathlib.Path, carry: Carry) -> None:
-    """Gathered from every device (and host); written by process 0 only."""
-    save_tree(out / CHECKPOINT, carry)
+    """Gathered from every device (and host); written by process 0 only. The env states keep
+    only their physics inputs (``env.compact_state``): the contact and constraint arrays of a
+    whole mjx.Data are nearly all of its size and the next step recomputes them."""
+    save_tree(out / CHECKPOINT, carry.replace(env=compact_state(carry.env)))
     actor = to_host(carry.agent.actor)
     if is_main_process():
         atomic_write_bytes(out / POLICY, serialization.to_bytes(actor))
@@ -385,8 +391,10 @@ def save_checkpoint(out: pathlib.Path, carry: Carry) -> None:
 def load_checkpoint(out: pathlib.Path, template: Carry, shardings) -> Carry:
     """The carry saved in OUT/checkpoint.msgpack; shapes and dtypes must match ``template``.
     Placed with ``shardings`` (a prefix of the carry): a checkpoint written on one device count
-    resumes on another."""
-    return load_tree(out / CHECKPOINT, template, shardings, "--resume")[0]
+    resumes on another. The env states are rebuilt on ``template``'s (``env.expand_state``)."""
+    small = load_tree(out / CHECKPOINT, template.replace(env=compact_state(template.env)),
+                      shardings, "--resume")[0]
+    return small.replace(env=expand_state(small.env, template.env))
 
 
 def write_metrics(out: pathlib.Path, rows: list[dict]) -> None:
@@ -446,10 +454,11 @@ def _trainer(cfg, dsac, loop_cfg, env_cfg, record, devices: int) -> Trainer:
     """One Trainer (and its compiled functions) per configuration and process: a resumed or
     repeated run in the same process reuses the compilation. ``record`` holds every setting
     that shapes the computation, ``devices`` the mesh size."""
-    key = json.dumps(record, sort_keys=True) + f"/devices={devices}"
+    mesh = make_mesh(devices)
+    key = json.dumps(record, sort_keys=True) + f"/devices={mesh.devices.size}"  # 0 = all
     if key not in _TRAINERS:
         _TRAINERS.clear()  # one at a time: each holds its device arrays and executables
-        _TRAINERS[key] = Trainer(cfg, dsac, loop_cfg, env_cfg, make_mesh(devices))
+        _TRAINERS[key] = Trainer(cfg, dsac, loop_cfg, env_cfg, mesh)
     return _TRAINERS[key]
 
 def run(cfg: TrainConfig, dsac: DSACConfig = DSACConfig(), loop_cfg: LoopConfig = LoopConfig(),

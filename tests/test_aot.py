@@ -5,10 +5,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from apeg_mjx.aot import compile_concurrently
+import threading
+
+from apeg_mjx.aot import compile_concurrently, default_workers
 
 
-def test_concurrent_compiles_match_jit_and_keep_order_dependencies():
+@pytest.mark.parametrize("workers", [1, 3])
+def test_concurrent_compiles_match_jit_and_keep_order_dependencies(workers):
     f = jax.jit(lambda x: jnp.sin(x) @ x.T)
     g = jax.jit(lambda x: jnp.cumsum(x, axis=0) * 2.0)
     xs = {n: jnp.arange(n * 3, dtype=jnp.float32).reshape(n, 3) / 7.0 for n in (2, 5)}
@@ -17,7 +20,7 @@ def test_concurrent_compiles_match_jit_and_keep_order_dependencies():
         jobs["f", n] = lambda lowered, n=n: f.lower(xs[n])
         # lowered after ("f", n): its input shape comes from f's lowered output
         jobs["g", n] = lambda lowered, n=n: g.lower(lowered["f", n].out_info)
-    done = compile_concurrently(jobs, workers=3, log=lambda msg: None)
+    done = compile_concurrently(jobs, workers=workers, log=lambda msg: None)
     assert set(done) == set(jobs)
     for n, x in xs.items():
         fx = done["f", n][0](x)
@@ -28,6 +31,26 @@ def test_concurrent_compiles_match_jit_and_keep_order_dependencies():
         done["f", 2][0](xs[5])
 
 
+def test_one_worker_compiles_in_the_calling_thread():
+    """workers=1 starts no thread (the CPU default: a pool thread's cache write crashed)."""
+    seen = []
+
+    def lower(lowered):
+        seen.append(threading.current_thread())
+        return jax.jit(jnp.cos).lower(jnp.ones(3))
+
+    class Log:
+        def __call__(self, msg):
+            seen.append(threading.current_thread())
+
+    compile_concurrently({"a": lower, "b": lower}, workers=1, log=Log())
+    assert set(seen) == {threading.current_thread()}
+    assert default_workers(0, 3) == (1 if jax.default_backend() == "cpu" else 3)
+    assert default_workers(5, 3) == 5
+
+
 def test_workers_must_be_positive():
     with pytest.raises(ValueError, match="workers must be >= 1, got 0"):
         compile_concurrently({}, workers=0)
+    with pytest.raises(ValueError, match="0 = auto"):
+        default_workers(-1, 3)
