@@ -9,7 +9,7 @@ they run one after another here and only the XLA compiles overlap.
 
 On the 2-core CPU (jax 0.10.2) the full test suite died twice in a row with a segmentation
 fault inside JAX's persistent-cache write (``executable.serialize()``) of a program compiled
-in a pool thread while the main thread lowered the next one; the same tests run on their own
+in a pool thread (the other pool thread idle); the same tests run on their own
 passed (also under gdb). With ``workers=1`` nothing runs in another thread: each program is
 compiled (and written to the cache) in the calling thread as soon as it is lowered, which is
 what ``default_workers`` gives on a CPU backend, where parallel compiles gain little anyway.
@@ -41,13 +41,6 @@ def compile_concurrently(jobs: Mapping[Hashable, Callable[[dict], "jax.stages.Lo
     if workers == 1:
         return _compile_in_this_thread(jobs, log)
 
-    def compile_one(key, lowered):
-        t0 = time.perf_counter()
-        compiled = lowered.compile()
-        seconds = time.perf_counter() - t0
-        log(f"compiled {key}: {seconds:.1f} s")
-        return compiled, seconds
-
     start = time.perf_counter()
     with ThreadPoolExecutor(max_workers=workers) as pool:
         futures, lowered = {}, {}
@@ -55,11 +48,19 @@ def compile_concurrently(jobs: Mapping[Hashable, Callable[[dict], "jax.stages.Lo
             t0 = time.perf_counter()
             lowered[key] = make_lowered(lowered)
             log(f"lowered {key}: {time.perf_counter() - t0:.1f} s")
-            futures[key] = pool.submit(compile_one, key, lowered[key])
+            futures[key] = pool.submit(_compile_one, key, lowered[key], log)
         done = {k: f.result() for k, f in futures.items()}
     log(f"lowered and compiled {len(jobs)} programs in {time.perf_counter() - start:.1f} s "
         f"({workers} compiles at a time)")
     return done
+
+
+def _compile_one(key, lowered, log):
+    t0 = time.perf_counter()
+    compiled = lowered.compile()
+    seconds = time.perf_counter() - t0
+    log(f"compiled {key}: {seconds:.1f} s")
+    return compiled, seconds
 
 
 def _compile_in_this_thread(jobs, log) -> dict:
@@ -67,10 +68,8 @@ def _compile_in_this_thread(jobs, log) -> dict:
     for key, make_lowered in jobs.items():
         t0 = time.perf_counter()
         lowered[key] = make_lowered(lowered)
-        t1 = time.perf_counter()
-        compiled = lowered[key].compile()
-        done[key] = compiled, time.perf_counter() - t1
-        log(f"lowered {key}: {t1 - t0:.1f} s, compiled: {done[key][1]:.1f} s")
+        log(f"lowered {key}: {time.perf_counter() - t0:.1f} s")
+        done[key] = _compile_one(key, lowered[key], log)
     log(f"lowered and compiled {len(jobs)} programs in {time.perf_counter() - start:.1f} s "
         "(one after another, in this thread)")
     return done

@@ -1,11 +1,11 @@
 """apeg_mjx.aot: programs compiled side by side compute what jax.jit computes."""
 
+import threading
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
-import threading
 
 from apeg_mjx.aot import compile_concurrently, default_workers
 
@@ -39,11 +39,8 @@ def test_one_worker_compiles_in_the_calling_thread():
         seen.append(threading.current_thread())
         return jax.jit(jnp.cos).lower(jnp.ones(3))
 
-    class Log:
-        def __call__(self, msg):
-            seen.append(threading.current_thread())
-
-    compile_concurrently({"a": lower, "b": lower}, workers=1, log=Log())
+    compile_concurrently({"a": lower, "b": lower}, workers=1,
+                         log=lambda msg: seen.append(threading.current_thread()))
     assert set(seen) == {threading.current_thread()}
     assert default_workers(0, 3) == (1 if jax.default_backend() == "cpu" else 3)
     assert default_workers(5, 3) == 5
