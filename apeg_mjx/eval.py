@@ -267,15 +267,26 @@ def figures(out: pathlib.Path, rows) -> None:
                 xs.append(0.5 * (bins[b] + bins[b + 1]))
                 ys.append(ok[idx == b].mean())
         ax.plot(xs, ys, "o-", label=m)
-    ax.set_xlabel("initial target occlusion rate")
+    # Episodes per occlusion bin (the same for every method: each runs every case and round),
+    # so a bin's TSR can be read against how many episodes it rests on.
+    if methods:
+        occ = np.array([float(r["initial_occlusion"]) for r in rows if r["method"] == methods[0]])
+        counts = np.histogram(np.clip(occ, 0, 1), bins)[0]
+        for b, n in enumerate(counts):
+            if n:
+                ax.annotate(f"n={n}", (0.5 * (bins[b] + bins[b + 1]), 0.02), ha="center",
+                            fontsize=7, color="0.4")
+        ax.legend(fontsize=7)
+    ax.set_xticks(bins)
+    ax.set_xlim(0, 1)
+    ax.set_xlabel("initial target occlusion rate (bins of 0.25; n = episodes per method)")
     ax.set_ylabel("TSR")
     ax.set_ylim(-0.02, 1.02)
-    ax.legend(fontsize=7)
     ax.set_title("Fig. 5: target success vs initial occlusion")
     fig.tight_layout()
     atomic_write_bytes(out / "fig5_tsr_vs_occlusion.png", _png(fig))
 
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, ax = plt.subplots(figsize=(8, 4))
     kinds = ("grasp_successes", "failed", "infeasible", "no_grasp")
     bottom = np.zeros(len(methods))
     for kind in kinds:
@@ -293,7 +304,8 @@ def figures(out: pathlib.Path, rows) -> None:
     ax.set_ylabel("cycles per episode")
     ax.set_title("Fig. 4: grasp-cycle outcomes per episode")
     ax.tick_params(axis="x", labelrotation=20, labelsize=8)
-    ax.legend(fontsize=7)
+    if methods:
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     atomic_write_bytes(out / "fig4_outcomes.png", _png(fig))
 
