@@ -350,7 +350,11 @@ class GraspEnv:
                 "motion_time": motion}
         # The paper's grasp reward (eq. 11): +10 a successful grasp, -1 a failed one, -2 an
         # infeasible motion. The task is done when a target was grasped.
-        reward = jnp.where(success, 10.0, jnp.where(outcome == INFEASIBLE, -2.0, -1.0))
+        # float32 explicitly: from Python scalars alone jnp.where gives a weak type, and a state
+        # whose reward is weak-typed after a step but not after reset made every jitted loop
+        # over steps (the eval cycle) compile twice.
+        reward = jnp.where(success, 10.0, jnp.where(outcome == INFEASIBLE, -2.0, -1.0)
+                           ).astype(jnp.float32)
         metrics = {**state.metrics, "success": success.astype(jnp.float32),
                    "target_success": target_hit.astype(jnp.float32)}
         new = State(d, self.observe(d, obs_rng), reward, target_hit, metrics, info)
@@ -361,7 +365,8 @@ class GraspEnv:
         fresh = self._reset_to(new.info["rng"], old.info["scene"])
         fresh_info = {**fresh.info, "outcome": jnp.array(FAILURE, jnp.int32),
                       "grasps": new.info["grasps"], "motion_time": new.info["motion_time"]}
-        fresh = fresh.replace(info=fresh_info, reward=jnp.array(-1.0), done=jnp.array(True))
+        fresh = fresh.replace(info=fresh_info, reward=jnp.array(-1.0, jnp.float32),
+                             done=jnp.array(True))
         out = jax.tree_util.tree_map(lambda a, b: jnp.where(finite, a, b), new, fresh)
         metrics = {**new.metrics, "nonfinite": new.metrics["nonfinite"] + (~finite).astype(jnp.int32)}
         return out.replace(metrics=metrics)

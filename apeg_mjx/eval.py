@@ -68,6 +68,8 @@ TABLE2 = (("none", "fixed_view"), ("OVO", "breyer_nbv"), ("OVO + SVO", "joint_co
           ("OVO + SVO + G-RL", "apeg"))
 LEVELS = {"moderate": 20, "severe": 30}
 QUICK_LEVELS = {"moderate": 6, "severe": 8}
+PROTOCOL_ROUNDS = 5  # the paper's
+QUICK_ROUNDS = 1  # --quick is a minutes-long check of the whole loop, not a measurement
 SCAN_VIEWS = 6
 CASES_VERSION = 1
 DEFAULT_CASES = pathlib.Path("experiments") / "cases"  # in the checkout, versioned
@@ -85,7 +87,8 @@ class EvalConfig:
                        "(relative to the working directory)")
     levels: tuple[str, ...] = field(("moderate", "severe"), "clutter levels to run")
     methods: tuple[str, ...] = field(tuple(METHODS), "methods to run")
-    rounds: int = field(5, "rounds per case (depth noise re-drawn each round)")
+    rounds: int = field(0, "rounds per case (depth noise re-drawn each round); 0 = the "
+                        f"protocol's {PROTOCOL_ROUNDS}, or {QUICK_ROUNDS} with --quick")
     policy: str = field(str(DEFAULT_POLICY), "actor parameters (train's policy.msgpack); "
                         "'' = untrained initial parameters (for tests)")
     quick: bool = field(False, "small scenes made on the fly, 2 cases, 1 round: minutes on a CPU")
@@ -108,12 +111,17 @@ class EvalConfig:
                 raise ValueError(f"EvalConfig.methods: {m!r} is not one of {tuple(METHODS)}")
         if not self.levels or not self.methods:
             raise ValueError("EvalConfig: levels and methods must not be empty")
-        check_range("EvalConfig.rounds", self.rounds, 1, 100)
+        check_range("EvalConfig.rounds", self.rounds, 0, 100)
         check_range("EvalConfig.record_episodes", self.record_episodes, 0, 64)
         check_range("EvalConfig.max_geom_pairs", self.max_geom_pairs, 0, 4096)
         check_range("EvalConfig.time_limit", self.time_limit, 0.0, 1e7)
         if self.record and not self.record.endswith(".rrd"):
             raise ValueError(f"EvalConfig.record={self.record!r} must end with .rrd")
+
+    @property
+    def num_rounds(self) -> int:
+        """Rounds per case: ``rounds``, or where that is 0 the protocol's (1 with ``quick``)."""
+        return self.rounds or (QUICK_ROUNDS if self.quick else PROTOCOL_ROUNDS)
 
 
 # --- cases -----------------------------------------------------------------------------------
@@ -466,7 +474,7 @@ def run_level(level: str, scenes, cfg: EvalConfig, runner: LevelRunner, done_rou
     occlusion = [target_occlusion(sc) for sc in scenes]
     timing = runner.timing_cache
     methods = list(cfg.methods)
-    todo = [r for r in range(cfg.rounds) if r not in done_rounds]
+    todo = [r for r in range(cfg.num_rounds) if r not in done_rounds]
     if not todo:
         return []
     grid = np.array([(r, m, c) for r in todo for m in range(len(methods))
@@ -592,7 +600,7 @@ def run(cfg: EvalConfig, progress: bool = True, actor_params=None,
                   TimeElapsedColumn(), disable=not progress) as bar:
         for i, level in enumerate(cfg.levels):
             done = {int(r["round"]) for r in rows if r["level"] == level}
-            if len(done) >= cfg.rounds:
+            if len(done) >= cfg.num_rounds:
                 continue  # finished before an interrupt: not rerun
             if ran and deadline is not None and agreed(time.perf_counter() > deadline):
                 stopped = (f"time limit {cfg.time_limit:g} s reached before the {level} level; "

@@ -152,6 +152,12 @@ def test_grasp_box_succeeds_empty_table_fails(box_env, view_q):
     out = box_env.step(state, _action([[0.05, 0.0, 0.025], [0.2, 0.15, 0.025]], view_q))
     assert out.info["outcome"].tolist() == [SUCCESS, FAILURE]
     assert out.reward.tolist() == [10.0, -1.0]
+    # A step gives back the types it was given (weak types included), so a loop that feeds
+    # its output to the next step compiles once.
+    def types(s):
+        return [(jax.tree_util.keystr(p), x.shape, x.dtype, x.aval.weak_type)
+                for p, x in jax.tree_util.tree_flatten_with_path(s)[0]]
+    assert types(out) == types(state)
     assert out.info["grasped"].tolist() == [0, -1]
     # The grasped object left the scene; the other env's box lies where it was.
     assert out.info["removed"].tolist() == [[True], [False]]
