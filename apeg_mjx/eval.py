@@ -373,6 +373,7 @@ class LevelRunner:
         self.scan = jnp.asarray(scan_views(np.asarray(self.loop.view_pos), self.loop.start_view))
         self.max_attempts = max(len(scenes[0].object_names) // 2, 1)
         self.actor = actor_params
+        self.timing_cache = None  # set by prepare
         # Episodes (the batch axis) are split over the mesh's devices.
         self.mesh = mesh if mesh is not None else make_mesh(1)
         E = env_sharding(self.mesh)
@@ -385,18 +386,23 @@ class LevelRunner:
         # One env's active perception (volumes, view, gains): timed, and shown in recordings.
         self.perceive_one = jax.jit(self.loop.perceive)
 
-    def _start_case0(self):
-        """Episodes on case 0, one per device (the batch must split over the mesh); callers
-        use the first."""
-        n = self.mesh.devices.size
-        return self.start(jax.random.PRNGKey(0), *put(
-            (np.zeros(n, np.int32), np.zeros(n, np.int32), np.zeros(n, np.int32),
-             np.zeros(n, bool)), self.batch_sharding))
-
-    def example_obs(self):
-        """One unbatched policy observation (to initialise or load actor parameters)."""
-        st, prop = self._start_case0()
+    def example_obs(self, prop):
+        """One unbatched policy observation (to initialise or load actor parameters), from
+        the first episode of a batch of proposals."""
         return jax.tree_util.tree_map(lambda x: x[0], self.loop.policy_obs(prop))
+
+    def prepare(self, st, prop):
+        """Actor parameters (the given ones, ``cfg.policy``'s, or a fresh template when
+        APeG is not run or no policy is named) and ``timing_cache``, from the level's first
+        batch: a one-episode start would compile a second start program (~2 min on a CPU)."""
+        if self.actor is None:
+            ex = self.example_obs(prop)
+            template = self.agent.actor_net.init(jax.random.PRNGKey(0),
+                                                 *(ex[k] for k in OBS_KEYS))
+            use = self.cfg.policy and "apeg" in self.cfg.methods
+            self.actor = load_policy(self.cfg.policy, template) if use else template
+        if self.timing_cache is None:
+            self.timing_cache = self.timing(st)
 
     def _propose(self, state, rng, nbv, scan):
         single = self.loop.propose(state, rng, nbv)
@@ -418,9 +424,9 @@ class LevelRunner:
         nxt = jax.vmap(self.loop.env.step)(st, jax.vmap(self.loop.action)(prop, a))
         return nxt, jax.vmap(self._propose)(nxt, episode_keys(rng, ids), nbv, scan), a
 
-    def timing(self) -> dict:
-        """Seconds per cycle of one env: active perception and grasp generation (+ policy)."""
-        st, _ = self._start_case0()
+    def timing(self, st) -> dict:
+        """Seconds per cycle of one env (the first of the batch ``st``): active perception and
+        grasp generation (+ policy)."""
         one = jax.tree_util.tree_map(lambda x: x[0], st)
         # Timed on the static APeG path (one gain), as one method runs it.
         perc = jax.jit(lambda s, r: self.loop.perceive(s, r)[1:])
@@ -472,7 +478,6 @@ def run_level(level: str, scenes, cfg: EvalConfig, runner: LevelRunner, done_rou
     from apeg_mjx.scene_gen.scene import target_occlusion
 
     occlusion = [target_occlusion(sc) for sc in scenes]
-    timing = runner.timing_cache
     methods = list(cfg.methods)
     todo = [r for r in range(cfg.num_rounds) if r not in done_rounds]
     if not todo:
@@ -498,6 +503,8 @@ def run_level(level: str, scenes, cfg: EvalConfig, runner: LevelRunner, done_rou
     rng = jax.random.PRNGKey(cfg.seed)
     # Each env's keys come from its (round, method, case), so its depth noise does too.
     st, prop = runner.start(rng, ids_in, cases_in, nbv, scan)
+    runner.prepare(st, prop)
+    timing = runner.timing_cache
     A, n = runner.max_attempts, len(grid)
     logs = {"outcome": np.zeros((A, n), np.int32), "target": np.zeros((A, n), bool),
             "motion": np.zeros((A, n), np.float32)}
@@ -611,24 +618,15 @@ def run(cfg: EvalConfig, progress: bool = True, actor_params=None,
                                     levels[level])
             else:
                 scenes = load_cases(pathlib.Path(cfg.cases) / level)
-            runner = LevelRunner(scenes, cfg, mesh=mesh)
-            if actor_params is None:
-                ex = runner.example_obs()
-                template = runner.agent.actor_net.init(jax.random.PRNGKey(0),
-                                                       *(ex[k] for k in OBS_KEYS))
-                use = cfg.policy and "apeg" in cfg.methods
-                runner.actor = load_policy(cfg.policy, template) if use else template
-            else:
-                runner.actor = actor_params
-            runner.timing_cache = runner.timing()
-            timing_all[level] = runner.timing_cache
-            if is_main_process():
-                atomic_write_text(tpath, json.dumps(timing_all, indent=2) + "\n")
+            runner = LevelRunner(scenes, cfg, actor_params, mesh=mesh)
             task = bar.add_task("eval", total=runner.max_attempts, level=level)
             rec = recorder if i == 0 else None
             new = run_level(level, scenes, cfg, runner, done, rec,
                             lambda n, task=task: bar.update(task, advance=n),
                             out / f"partial_{level}.msgpack", deadline)
+            timing_all[level] = runner.timing_cache
+            if is_main_process():
+                atomic_write_text(tpath, json.dumps(timing_all, indent=2) + "\n")
             if rec is not None:
                 rec.close()
                 recorder = None

@@ -52,13 +52,6 @@ qpos = carry.env.data.qpos
     "qpos": np.asarray(qpos).tolist()}))
 (out / "agent.msgpack").write_bytes(serialization.to_bytes(jax.device_get(carry.agent)))
 np.savez(out / "eval_start.npz", **eval_start(out / "cases", devices=2))
-# The single-episode helpers (actor template, timing) also start one episode per device.
-from apeg_mjx.eval import QUICK_LEVELS, EvalConfig, LevelRunner, make_cases
-from apeg_mjx.sharding import make_mesh
-runner = LevelRunner(make_cases(out / "cases", "moderate", 2, 0, QUICK_LEVELS["moderate"]),
-                     EvalConfig(quick=True, policy=""), mesh=make_mesh(2))
-obs = runner.example_obs()
-(out / "example_obs.json").write_text(json.dumps({k: list(v.shape) for k, v in obs.items()}))
 """
 
 
@@ -77,10 +70,12 @@ def eval_start(case_dir: pathlib.Path, devices: int) -> dict:
     ids = np.arange(n, dtype=np.int32)  # keys follow the episode id, not the batch size
     st, prop = runner.start(jax.random.PRNGKey(3), *put(
         (ids, cases.astype(np.int32), nbv, scan), runner.batch_sharding))
+    # The actor template's observation, taken from the first episode of the (sharded) batch.
+    example_mask = np.asarray(runner.example_obs(prop)["mask"])
     st, prop = jax.device_get((st, prop))
     keep = slice(0, EVAL_CASES)
-    return {"score": prop.score[keep], "mask": prop.mask[keep], "view": prop.view[keep],
-            "depth": st.obs.depth[keep]}
+    return {"example_mask": example_mask, "score": prop.score[keep], "mask": prop.mask[keep],
+            "view": prop.view[keep], "depth": st.obs.depth[keep]}
 
 
 @pytest.fixture(scope="module")
@@ -130,9 +125,9 @@ def test_sharded_training_matches_one_device(sharded, tmp_path):
 
 def test_sharded_eval_episodes_match_one_device(sharded):
     ref = eval_start(sharded / "cases_ref", devices=1)
-    shapes = json.loads((sharded / "example_obs.json").read_text())
-    assert shapes["mask"] == [ref["mask"].shape[1]]  # one unbatched observation, K candidates
     got = dict(np.load(sharded / "eval_start.npz"))
+    # One unbatched observation, K candidates, the first episode's.
+    np.testing.assert_array_equal(got["example_mask"], ref["mask"][0])
     np.testing.assert_array_equal(got["mask"], ref["mask"])
     np.testing.assert_array_equal(got["view"], ref["view"])
     np.testing.assert_allclose(got["score"], ref["score"], atol=1e-5)
