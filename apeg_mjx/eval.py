@@ -406,7 +406,7 @@ class LevelRunner:
 
     def _propose(self, state, rng, nbv, scan):
         single = self.loop.propose(state, rng, nbv)
-        multi = self.loop.propose_scan(state, self.scan)
+        multi = self.loop.propose_scan(state, self.scan, jax.random.fold_in(rng, 1))
         return jax.tree_util.tree_map(lambda a, b: jnp.where(scan, b, a), single, multi)
 
     def _start(self, rng, ids, cases, nbv, scan):

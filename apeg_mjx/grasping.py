@@ -79,7 +79,10 @@ def farthest_point_sampling(points, mask, num: int):
 
 
 def estimate_normals(points, mask, seeds, cam_pos, k: int):
-    """Unit normals (S, 3) at the seed points, facing the camera."""
+    """Unit normals (S, 3) at the seed points, facing the camera: ``cam_pos`` (3,) one camera
+    position (world, m) for all points, or (P, 3) the position of the camera that saw each
+    point (a cloud fused from several views)."""
+    cam = cam_pos if cam_pos.ndim == 1 else cam_pos[seeds]
     d2 = jnp.sum((points[seeds][:, None] - points[None]) ** 2, -1)
     d2 = jnp.where(mask[None], d2, jnp.inf)
     _, nbr = jax.lax.top_k(-d2, k)
@@ -88,7 +91,7 @@ def estimate_normals(points, mask, seeds, cam_pos, k: int):
     cov = jnp.einsum("ski,skj->sij", centred, centred)
     _, vecs = jnp.linalg.eigh(cov)
     n = vecs[..., 0]
-    toward = jnp.sum(n * (cam_pos - points[seeds]), -1) < 0
+    toward = jnp.sum(n * (cam - points[seeds]), -1) < 0
     return jnp.where(toward[:, None], -n, n)
 
 

@@ -154,16 +154,21 @@ class ClosedLoop:
         return self.candidates(vol["points"], vol["valid"], state.obs.seg.reshape(-1),
                                self.scores[state.info["scene"]], state.obs.cam_pos, best)
 
-    def propose_scan(self, state, scan_views) -> Proposal:
+    def propose_scan(self, state, scan_views, rng) -> Proposal:
         """The multi-view baseline: observe from every view in ``scan_views`` (indices into the
-        view table), fuse the clouds, propose on the fused cloud; the next view is the first."""
-        def look(q):
+        view table), fuse the clouds, propose on the fused cloud; the next view is the first.
+
+        Each view's depth carries the camera's noise (``rng``), as every other observation
+        does: noise-free, a scan whose best candidate was infeasible (which leaves the scene
+        as it was) proposed the very same candidate at every later cycle of the episode."""
+        def look(q, key):
             d = state.data.replace(qpos=state.data.qpos.at[self.env.arm_qadr].set(q))
-            o = self.env.observe(d)
+            o = self.env.observe(d, key)
             pts, valid = raycast.depth_to_points(o.depth, self.K, o.cam_pos, o.cam_mat)
             return pts, valid, o.seg.reshape(-1), o.cam_pos
 
-        pts, valid, seg, cams = jax.vmap(look)(self.view_q[scan_views])
+        keys = jax.random.split(rng, scan_views.shape[0])
+        pts, valid, seg, cams = jax.vmap(look)(self.view_q[scan_views], keys)
         return self.candidates(pts.reshape(-1, 3), valid.reshape(-1), seg.reshape(-1),
                                self.scores[state.info["scene"]], cams.mean(0), scan_views[0])
 

@@ -47,8 +47,16 @@ def propose(depth, seg, K, cam_pos, cam_mat, scores, num_objects: int, radius: f
     rendered view, jitted once per world size: (objects, masks, tiers, valid candidates of the
     target region alone, pick, pos, rot, score, mask)."""
     pts, valid = raycast.depth_to_points(depth, K, cam_pos, cam_mat)
-    objects, masks, tiers = grasp_regions(pts, valid, seg.reshape(-1), scores, num_objects,
-                                          radius)
+    return propose_cloud(pts, valid, seg.reshape(-1), scores, cam_pos, num_objects, radius,
+                         grasp)
+
+
+@functools.partial(jax.jit, static_argnames=("num_objects", "radius", "grasp"))
+def propose_cloud(pts, valid, seg_flat, scores, cam_pos, num_objects: int, radius: float,
+                  grasp: GraspConfig):
+    """``propose`` on world points (P, 3) with their object ids (P,); ``cam_pos`` (3,) or
+    (P, 3) per point (``grasping.estimate_normals``)."""
+    objects, masks, tiers = grasp_regions(pts, valid, seg_flat, scores, num_objects, radius)
     alone = generate_grasps(pts, masks[0], pts, valid, cam_pos, grasp)[4]
     pick, pos, rot, _, score, mask = best_region(pts, valid, masks, tiers, cam_pos, grasp)
     return objects, masks, tiers, alone, pick, pos, rot, score, mask
