@@ -190,13 +190,14 @@ def scan_main(args, scenes, ik, cfg: EnvConfig, views) -> int:
     t = Table(title=f"{args.level}, {len(scenes)} cases: the most confident candidate at the first "
               "cycle, from the start view, the start route (no physics)")
     for c in ("proposal", "cases", "with a candidate", "valid (mean)", "tilt deg (mean)",
-              "unreachable", "approach hit", "infeasible"):
+              "unreachable", "transit hit", "approach hit", "infeasible"):
         t.add_column(c, justify="right")
     summary = []
     for name in SCAN_NORMALS:
         sel = [r for r in rows if r["normals"] == name]
         cand = [r for r in sel if r["candidate"]]
-        bad = _share(cand, lambda r: (not r["reachable_start_seed"])
+        # GraspEnv's rule on its route (start -> pre-grasp -> grasp), IK from the start joints.
+        bad = _share(cand, lambda r: (not r["reachable_start_seed"]) or r["transit_hit_via_start"]
                      or r["approach_hit_start_seed"])
         summary.append({"proposal": name, "cases": len(sel), "with_candidate": len(cand),
                         "infeasible": bad})
@@ -204,6 +205,7 @@ def scan_main(args, scenes, ik, cfg: EnvConfig, views) -> int:
                   f"{np.mean([r['valid'] for r in sel]):.1f}",
                   f"{np.mean([r['tilt_deg'] for r in cand]):.1f}" if cand else "-",
                   _share(cand, lambda r: not r["reachable_start_seed"]),
+                  _share(cand, lambda r: r["transit_hit_via_start"]),
                   _share(cand, lambda r: r["approach_hit_start_seed"]), bad)
     console.print(t)
     if args.json:
