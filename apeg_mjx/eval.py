@@ -51,7 +51,7 @@ from apeg_mjx.dsac.agent import OBS_KEYS
 from apeg_mjx.env import INFEASIBLE, NO_GRASP, SUCCESS, compact_state, expand_state
 from apeg_mjx.io_utils import atomic_write_bytes, atomic_write_text, enable_jax_cache
 from apeg_mjx.sharding import (DistConfig, agreed, env_sharding, initialize, is_main_process,
-                               load_tree, make_mesh, put, save_tree, to_host,
+                               load_tree, make_mesh, put, replicated, save_tree, to_host,
                                traced_in_mesh)
 
 METHODS = {  # name -> (next-view rule index into loop.NBV_MODES, grasp choice, scan)
@@ -101,6 +101,9 @@ class EvalConfig:
     time_limit: float = field(0.0, "stop after this many seconds, keeping the unfinished level's "
                               "state in OUT/partial_<level>.msgpack; the same command continues "
                               "it (to the same results); 0 = none")
+    compile_workers: int = field(0, "programs (start, cycle and the two timed one-env programs) "
+                                 "compiled at once before a level runs; 0 = auto: all at once "
+                                 "on a GPU, one after another on a CPU")
 
     def __post_init__(self):
         for lv in self.levels:
@@ -115,6 +118,7 @@ class EvalConfig:
         check_range("EvalConfig.record_episodes", self.record_episodes, 0, 64)
         check_range("EvalConfig.max_geom_pairs", self.max_geom_pairs, 0, 4096)
         check_range("EvalConfig.time_limit", self.time_limit, 0.0, 1e7)
+        check_range("EvalConfig.compile_workers", self.compile_workers, 0, 64)
         if self.record and not self.record.endswith(".rrd"):
             raise ValueError(f"EvalConfig.record={self.record!r} must end with .rrd")
 
@@ -383,26 +387,75 @@ class LevelRunner:
         self.cycle = jax.jit(traced_in_mesh(self._cycle, self.mesh), out_shardings=(E, E, E),
                              donate_argnums=(1, 2))
         self.start = jax.jit(traced_in_mesh(self._start, self.mesh), out_shardings=(E, E))
-        # One env's active perception (volumes, view, gains): timed, and shown in recordings.
+        # One env's active perception (volumes, view, gains): shown in recordings.
         self.perceive_one = jax.jit(self.loop.perceive)
+        # The per-cycle timing's programs, on one env of this process's first device.
+        self.timing_device = jax.local_devices()[0]
+        self.perceive_timed = jax.jit(self.loop.perceive)  # the static APeG path: one gain
+        self.grasp_timed = jax.jit(self._grasp_one)
+        self.compile_seconds = None  # set by compile
 
     def example_obs(self, prop):
         """One unbatched policy observation (to initialise or load actor parameters), from
         the first episode of a batch of proposals."""
         return jax.tree_util.tree_map(lambda x: x[0], self.loop.policy_obs(prop))
 
+    def _actor_template(self, prop):
+        ex = self.example_obs(prop)
+        return self.agent.actor_net.init(jax.random.PRNGKey(0), *(ex[k] for k in OBS_KEYS))
+
     def prepare(self, st, prop):
         """Actor parameters (the given ones, ``cfg.policy``'s, or a fresh template when
-        APeG is not run or no policy is named) and ``timing_cache``, from the level's first
-        batch: a one-episode start would compile a second start program (~2 min on a CPU)."""
+        APeG is not run or no policy is named; replicated over the mesh) and ``timing_cache``,
+        from the level's first batch: a one-episode start would compile a second start
+        program (~2 min on a CPU)."""
         if self.actor is None:
-            ex = self.example_obs(prop)
-            template = self.agent.actor_net.init(jax.random.PRNGKey(0),
-                                                 *(ex[k] for k in OBS_KEYS))
+            template = self._actor_template(prop)
             use = self.cfg.policy and "apeg" in self.cfg.methods
-            self.actor = load_policy(self.cfg.policy, template) if use else template
+            actor = load_policy(self.cfg.policy, template) if use else template
+            self.actor = put(jax.device_get(actor), replicated(self.mesh))
         if self.timing_cache is None:
             self.timing_cache = self.timing(st)
+
+    def compile(self, rng, ids, cases, nbv, use_policy, scan, workers: int = 0,
+                log=print) -> dict:
+        """Lowers ``start`` and ``cycle`` for this batch (the arguments ``run_level`` passes)
+        and the two timed one-env programs, compiles them up to ``workers`` at once
+        (``aot.default_workers``) and puts the compiled programs in place of the jitted ones;
+        returns each one's compile seconds. The cycle's actor parameters are lowered as the
+        template's shapes, replicated (``prepare`` places them so)."""
+        from apeg_mjx.aot import compile_concurrently, default_workers
+
+        single = jax.sharding.SingleDeviceSharding(self.timing_device)
+
+        def one_env(tree):
+            return jax.tree_util.tree_map(
+                lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype, sharding=single), tree)
+
+        def actor_info(lowered, sharding):
+            template = jax.eval_shape(self._actor_template, lowered["start"].out_info[1])
+            return jax.tree_util.tree_map(
+                lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding), template)
+
+        key = jax.random.PRNGKey(0)
+        jobs = {
+            "start": lambda lowered: self.start.lower(rng, ids, cases, nbv, scan),
+            # the cycle's env states and proposals are the start's outputs
+            "cycle": lambda lowered: self.cycle.lower(
+                actor_info(lowered, replicated(self.mesh)), *lowered["start"].out_info, rng,
+                ids, nbv, use_policy, scan),
+            "perceive_timed": lambda lowered: self.perceive_timed.lower(
+                one_env(lowered["start"].out_info[0]), key),
+            "grasp_timed": lambda lowered: self.grasp_timed.lower(
+                actor_info(lowered, single), one_env(lowered["start"].out_info[0]),
+                lowered["perceive_timed"].out_info[0]),
+        }
+        if self.compile_seconds is None:
+            done = compile_concurrently(jobs, default_workers(workers, len(jobs)), log)
+            for name, (compiled, _) in done.items():
+                setattr(self, name, compiled)
+            self.compile_seconds = {k: sec for k, (_, sec) in done.items()}
+        return self.compile_seconds
 
     def _propose(self, state, rng, nbv, scan):
         single = self.loop.propose(state, rng, nbv)
@@ -424,25 +477,23 @@ class LevelRunner:
         nxt = jax.vmap(self.loop.env.step)(st, jax.vmap(self.loop.action)(prop, a))
         return nxt, jax.vmap(self._propose)(nxt, episode_keys(rng, ids), nbv, scan), a
 
+    def _grasp_one(self, actor, s, vol):
+        """One env's grasp generation and policy logits, from its volumes ``vol``."""
+        prop = self.loop.candidates(vol["points"], vol["valid"], s.obs.seg.reshape(-1),
+                                    self.loop.scores[s.info["scene"]], s.obs.cam_pos, 0)
+        obs = self.loop.policy_obs(jax.tree_util.tree_map(lambda x: x[None], prop))
+        return self.agent.actor_net.apply(actor, *(obs[k][0] for k in OBS_KEYS))
+
     def timing(self, st) -> dict:
-        """Seconds per cycle of one env (the first of the batch ``st``): active perception and
-        grasp generation (+ policy)."""
-        one = jax.tree_util.tree_map(lambda x: x[0], st)
-        # Timed on the static APeG path (one gain), as one method runs it.
-        perc = jax.jit(lambda s, r: self.loop.perceive(s, r)[1:])
-        vol = self.perceive_one(one, jax.random.PRNGKey(0), jnp.int32(0))[0]
-
-        def grasp(s, v):
-            prop = self.loop.candidates(v["points"], v["valid"], s.obs.seg.reshape(-1),
-                                        self.loop.scores[s.info["scene"]], s.obs.cam_pos, 0)
-            batch = jax.tree_util.tree_map(lambda x: x[None], prop)
-            obs = self.loop.policy_obs(batch)
-            return self.agent.actor_net.apply(self.actor, *(obs[k][0] for k in OBS_KEYS))
-
-        grasp = jax.jit(grasp)
+        """Seconds per cycle of one env (the first of the batch ``st``, on ``timing_device``):
+        active perception and grasp generation (+ policy)."""
+        one = jax.device_put(jax.tree_util.tree_map(lambda x: x[0], st), self.timing_device)
+        actor = jax.device_put(self.actor, self.timing_device)
+        vol = self.perceive_timed(one, jax.random.PRNGKey(0))[0]
         out = {}
-        for name, fn, args in (("active_perception", perc, (one, jax.random.PRNGKey(1))),
-                               ("grasp_generation", grasp, (one, vol))):
+        for name, fn, args in (("active_perception", self.perceive_timed,
+                                (one, jax.random.PRNGKey(1))),
+                               ("grasp_generation", self.grasp_timed, (actor, one, vol))):
             jax.block_until_ready(fn(*args))
             t = time.perf_counter()
             for _ in range(5):
@@ -469,8 +520,9 @@ def _write_rows(path: pathlib.Path, rows) -> None:
 
 def run_level(level: str, scenes, cfg: EvalConfig, runner: LevelRunner, done_rounds: set,
               recorder=None, progress=None, partial: pathlib.Path | None = None,
-              deadline: float | None = None) -> list[dict] | None:
-    """Every method x every round not in ``done_rounds`` x every case: one batch of envs.
+              deadline: float | None = None, log=print) -> list[dict] | None:
+    """Every method x every round not in ``done_rounds`` x every case: one batch of envs
+    (its programs compiled first, ``log`` told how long each took).
 
     Past ``deadline`` (``time.perf_counter`` seconds) the batch's state after the last cycle
     goes to ``partial`` and None is returned; a later call with the same settings continues
@@ -501,6 +553,8 @@ def run_level(level: str, scenes, cfg: EvalConfig, runner: LevelRunner, done_rou
     rec_meth = np.where(rounds == todo[0], meth, -1)
     rec_meth[n_real:] = -1
     rng = jax.random.PRNGKey(cfg.seed)
+    runner.compile(rng, ids_in, cases_in, nbv, use_policy, scan, cfg.compile_workers,
+                   log=log)
     # Each env's keys come from its (round, method, case), so its depth noise does too.
     st, prop = runner.start(rng, ids_in, cases_in, nbv, scan)
     runner.prepare(st, prop)
@@ -623,7 +677,8 @@ def run(cfg: EvalConfig, progress: bool = True, actor_params=None,
             rec = recorder if i == 0 else None
             new = run_level(level, scenes, cfg, runner, done, rec,
                             lambda n, task=task: bar.update(task, advance=n),
-                            out / f"partial_{level}.msgpack", deadline)
+                            out / f"partial_{level}.msgpack", deadline,
+                            log=bar.console.print if is_main_process() else _quiet)
             timing_all[level] = runner.timing_cache
             if is_main_process():
                 atomic_write_text(tpath, json.dumps(timing_all, indent=2) + "\n")
@@ -648,6 +703,10 @@ def run(cfg: EvalConfig, progress: bool = True, actor_params=None,
     if is_main_process():
         _write_tables(out, cfg, rows, summary, timing_all, actor_params)
     return summary
+
+
+def _quiet(*_):
+    pass
 
 
 def _write_tables(out: pathlib.Path, cfg: EvalConfig, rows, summary, timing_all,
