@@ -338,8 +338,11 @@ def load_policy(path: str, template):
 
 def episode_ids(rounds, methods, cases, num_cases: int) -> np.ndarray:
     """A unique int per (round, method, case) of a level, ``methods`` as ``METHOD_INDEX``
-    values: the episode's random keys come from it alone, so an episode's result does not
-    depend on which others share its batch, their order, or an interrupt."""
+    values: the episode's random keys come from it alone, so its depth noise and random views
+    do not depend on which others share its batch, their order, or an interrupt. Its physics
+    does, in float rounding: the same episode in a batch of another size can end otherwise
+    (quick level, CPU: apeg case 0 infeasible once in a 4-episode batch, never in the
+    12-episode one), so a subset of methods reruns its episodes only statistically."""
     return ((np.asarray(rounds) * len(METHODS) + np.asarray(methods)) * num_cases
             + np.asarray(cases)).astype(np.int32)
 
