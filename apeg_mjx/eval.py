@@ -223,7 +223,8 @@ def _fmt(ms) -> str:
 def table1_md(summary, levels, timing, policy_note: str = "") -> str:
     lines = ["# Table I: target success (TSR), grasp attempts (AGM), grasp success (GSR), "
              "task time (ACT, s)", "",
-             "| method | level | TSR | AGM | GSR | ACT (s) | episodes |", "|---|---|---|---|---|---|---|"]
+             "| method | level | TSR | AGM | GSR | ACT (s) | episodes |",
+             "|---|---|---|---|---|---|---|"]
     for m in TABLE1:
         for lv in levels:
             s = summary.get((lv, m))
