@@ -393,9 +393,10 @@ class LevelRunner:
         self.start = jax.jit(traced_in_mesh(self._start, self.mesh), out_shardings=(E, E))
         # One env's active perception (volumes, view, gains): shown in recordings.
         self.perceive_one = jax.jit(self.loop.perceive)
-        # The per-cycle timing's programs, on one env of this process's first device.
+        # The per-cycle timing's programs, on one env of this process's first device; the
+        # timed perception is the static APeG path (one gain). ``compile`` replaces both.
         self.timing_device = jax.local_devices()[0]
-        self.perceive_timed = jax.jit(self.loop.perceive)  # the static APeG path: one gain
+        self.perceive_timed = self.perceive_one
         self.grasp_timed = jax.jit(self._grasp_one)
         self.compile_seconds = None  # set by compile
 
@@ -430,6 +431,8 @@ class LevelRunner:
         template's shapes, replicated (``prepare`` places them so)."""
         from apeg_mjx.aot import compile_concurrently, default_workers
 
+        if self.compile_seconds is not None:
+            return self.compile_seconds
         single = jax.sharding.SingleDeviceSharding(self.timing_device)
 
         def one_env(tree):
@@ -454,11 +457,10 @@ class LevelRunner:
                 actor_info(lowered, single), one_env(lowered["start"].out_info[0]),
                 lowered["perceive_timed"].out_info[0]),
         }
-        if self.compile_seconds is None:
-            done = compile_concurrently(jobs, default_workers(workers, len(jobs)), log)
-            for name, (compiled, _) in done.items():
-                setattr(self, name, compiled)
-            self.compile_seconds = {k: sec for k, (_, sec) in done.items()}
+        done = compile_concurrently(jobs, default_workers(workers, len(jobs)), log)
+        for name, (compiled, _) in done.items():
+            setattr(self, name, compiled)
+        self.compile_seconds = {k: sec for k, (_, sec) in done.items()}
         return self.compile_seconds
 
     def _propose(self, state, rng, nbv, scan):
@@ -682,7 +684,7 @@ def run(cfg: EvalConfig, progress: bool = True, actor_params=None,
             new = run_level(level, scenes, cfg, runner, done, rec,
                             lambda n, task=task: bar.update(task, advance=n),
                             out / f"partial_{level}.msgpack", deadline,
-                            log=bar.console.print if is_main_process() else _quiet)
+                            log=bar.console.print if is_main_process() else lambda *a: None)
             timing_all[level] = runner.timing_cache
             if is_main_process():
                 atomic_write_text(tpath, json.dumps(timing_all, indent=2) + "\n")
@@ -707,10 +709,6 @@ def run(cfg: EvalConfig, progress: bool = True, actor_params=None,
     if is_main_process():
         _write_tables(out, cfg, rows, summary, timing_all, actor_params)
     return summary
-
-
-def _quiet(*_):
-    pass
 
 
 def _write_tables(out: pathlib.Path, cfg: EvalConfig, rows, summary, timing_all,
