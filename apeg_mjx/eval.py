@@ -594,6 +594,7 @@ def run_level(level: str, scenes, cfg: EvalConfig, runner: LevelRunner, done_rou
         if progress is not None:
             progress(first)
     for k in range(first, A):
+        t_cycle = time.perf_counter()
         if recorder is not None:
             recorder.log_cycle(level, k, st, prop, methods, rec_meth, runner)
         st, prop, a = runner.cycle(runner.actor, st, prop, jax.random.fold_in(rng, k + 1),
@@ -606,6 +607,10 @@ def run_level(level: str, scenes, cfg: EvalConfig, runner: LevelRunner, done_rou
             recorder.log_outcome(level, k, st, methods, rec_meth, a)
         if progress is not None:
             progress(1)
+        # A line per cycle as well as the bar: a log file (no terminal) gets no bar updates.
+        log(f"{level}: cycle {k + 1}/{A} in {time.perf_counter() - t_cycle:.1f} s, "
+            f"target grasped in {int(logs['target'][:k + 1, :n_real].any(0).sum())} of "
+            f"{n_real} episodes")
         if (deadline is not None and k + 1 < A and partial is not None
                 and agreed(time.perf_counter() > deadline)):
             save_tree(partial, (compact_state(st), prop),

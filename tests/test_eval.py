@@ -66,8 +66,11 @@ def quick_run(tmp_path_factory):
     partial = out / "partial_moderate.msgpack"
     assert partial.stat().st_size > 0 and "run the same command again" in first.stdout
     assert not (out / "episodes.csv").exists()
-    call()
+    assert "moderate: cycle 1/" in first.stdout and "moderate: cycle 2/" not in first.stdout
+    second = call()
     assert not partial.exists()
+    # The continuation starts at the cycle the first call stopped before.
+    assert "moderate: cycle 2/" in second.stdout and "moderate: cycle 1/" not in second.stdout
     cfg = EvalConfig(out=str(out), quick=True, levels=("moderate",), rounds=1)
     with (out / "episodes.csv").open() as f:
         summary = summarize(list(csv.DictReader(f)))
