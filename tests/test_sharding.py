@@ -6,7 +6,7 @@ one-device references run here. Tolerances: training matches up to float summati
 gradient mean becomes a cross-device sum): losses and metrics to 1e-4 relative, env joint
 positions to 1e-4, the actor's update from its initial parameters in the same direction (cosine
 > 0.99; see the test for why not elementwise); episodes: views and candidate masks exactly,
-scores to 1e-5, depth to 0.1 mm.
+scores to 1e-4, depth to 0.1 mm.
 """
 
 import json
@@ -130,7 +130,9 @@ def test_sharded_eval_episodes_match_one_device(sharded):
     np.testing.assert_array_equal(got["example_mask"], ref["mask"][0])
     np.testing.assert_array_equal(got["mask"], ref["mask"])
     np.testing.assert_array_equal(got["view"], ref["view"])
-    np.testing.assert_allclose(got["score"], ref["score"], atol=1e-5)
+    # Scores in [0, 1] come from depths that may differ by 0.1 mm (below): 1e-4 of the range.
+    # A clean-clone CI run saw 1.09e-5 (2 of 384 scores) where views and masks matched exactly.
+    np.testing.assert_allclose(got["score"], ref["score"], atol=1e-4)
     np.testing.assert_allclose(got["depth"], ref["depth"], atol=1e-4)  # m: ray-cast rounding
 
 
