@@ -37,10 +37,11 @@ import numpy as np
 from flax import struct
 
 from apeg_mjx.assets import ur5e_robotiq as robot
-from apeg_mjx.camera import add_depth_noise, pixel_rays, render_depth
+from apeg_mjx.camera import add_depth_noise
 from apeg_mjx.config import check_choice, check_range, field
 from apeg_mjx.ik import make_jax_ik
-from apeg_mjx.world import RAY_GEOMGROUP, World, initial_qpos
+from apeg_mjx.physics import IMPLS, make_physics, robot_geom_masks
+from apeg_mjx.world import World, initial_qpos
 
 SUCCESS, FAILURE, INFEASIBLE, NO_GRASP = 0, 1, 2, 3
 OUTCOME_NAMES = ("success", "failure", "infeasible", "no_grasp")
@@ -53,8 +54,10 @@ PARK_XY = (5.0, 5.0)  # m: removed objects rest on the table plane far from ever
 class EnvConfig:
     """Grasp-execution settings (seconds of simulated time, metres)."""
 
-    impl: str = field("jax", "MJX backend: jax (tested) or warp (needs warp-lang)",
-                      choices=("jax", "warp"))
+    impl: str = field("auto", "physics backend: c (MuJoCo C on host threads), jax (MJX), "
+                      "warp (MJX-Warp, needs warp-lang), auto (c; see physics.AUTO_IMPL)",
+                      choices=IMPLS)
+    threads: int = field(0, "CPU threads of the c backend (0 = all cores)")
     approach_distance: float = field(0.10, "pre-grasp offset along the gripper axis, m")
     lift_height: float = field(0.15, "lift after closing, m")
     lift_success: float = field(0.10, "an object this much above its start is lifted, m")
@@ -73,7 +76,8 @@ class EnvConfig:
                                "ray temporaries); 8 rendered 1.8x faster than 1 on a 2-core CPU")
 
     def __post_init__(self):
-        check_choice("EnvConfig.impl", self.impl, ("jax", "warp"))
+        check_choice("EnvConfig.impl", self.impl, IMPLS)
+        check_range("EnvConfig.threads", self.threads, 0, 4096)
         check_range("EnvConfig.approach_distance", self.approach_distance, 0.0, 0.3)
         check_range("EnvConfig.lift_height", self.lift_height, 0.0, 0.5)
         check_range("EnvConfig.lift_success", self.lift_success, 0.0, self.lift_height)
@@ -115,26 +119,11 @@ class State:
     info: dict
 
 
-def robot_geom_masks(m) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Bool masks (ngeom,) of a world model's geoms: the robot's, the arm links' (robot, not
-    gripper) and the table's (world body): what ``GraspEnv`` counts as a collision."""
-    robot_body = np.zeros(m.nbody, bool)
-    robot_body[m.body(robot.PREFIX + "base").id:] = True  # the robot is attached last
-    gripper_first = m.body(robot.GRIPPER + "base_mount").id
-    robot_geom = robot_body[m.geom_bodyid]
-    return robot_geom, robot_geom & (m.geom_bodyid < gripper_first), m.geom_bodyid == 0
-
-
 class GraspEnv:
     """One env over a ``World`` and a bank of scene arrangements of the same objects."""
 
     def __init__(self, world: World, bank_qpos: np.ndarray, bank_targets: np.ndarray,
                  cfg: EnvConfig = EnvConfig()):
-        from mujoco import mjx
-
-        if cfg.impl != "jax":
-            raise NotImplementedError("EnvConfig.impl='warp' needs warp-lang, which the GPU image "
-                                      "cannot install; only impl='jax' is available")
         if bank_qpos.ndim != 2 or bank_qpos.shape[1] != world.model.nq:
             raise ValueError(f"bank_qpos has shape {bank_qpos.shape}, expected (B, {world.model.nq})")
         if bank_targets.shape != (bank_qpos.shape[0], world.num_objects):
@@ -142,18 +131,16 @@ class GraspEnv:
                              f"({bank_qpos.shape[0]}, {world.num_objects})")
         self.world, self.cfg = world, cfg
         m = world.model
-        self.mx = world.mx
+        self.physics = make_physics(world, cfg.impl, cfg.collision_checks, cfg.collision_depth,
+                                    cfg.threads)
+        self.impl = self.physics.impl
+        self.mj_model = m
         self.bank_qpos = jnp.asarray(bank_qpos, jnp.float32)
         self.bank_targets = jnp.asarray(bank_targets, bool)
-        self.data0 = mjx.make_data(self.mx)
-        self.rays, self.z_per_m = pixel_rays(world.camera)
         self.ik = make_jax_ik(world.camera, robot.PINCH_SITE)
-        self.dt = float(m.opt.timestep)
-        self.robot_geom, self.arm_geom, self.table_geom = (
-            jnp.asarray(g) for g in robot_geom_masks(m))
-        self.finger_act = m.actuator(robot.GRIPPER + "fingers_actuator").id
-        self.arm_act = jnp.asarray([m.actuator(robot.PREFIX + a).id for a in (
-            "shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")])
+        self.sim_dt = self.dt = float(m.opt.timestep)
+        self.finger_act = self.physics.finger_act
+        self.arm_act = jnp.asarray(self.physics.arm_act)
         self.object_qadr = jnp.asarray(world.object_qadr)
         self.object_vadr = jnp.asarray(world.object_vadr)
         self.arm_qadr = jnp.asarray(world.arm_qadr)
@@ -161,30 +148,25 @@ class GraspEnv:
         self.home_q = jnp.asarray(robot.HOME_Q, jnp.float32)
         # The helpers that every program calls, several times each, are jitted once here: a
         # nested jit is traced once per argument shapes (under vmap, the unbatched ones) and the
-        # trace is reused, where a plain call re-traces MJX every time. Tracing MJX was most of
-        # the time to build each program (a train iteration on an H100 host: ~100 s of ~340 s).
-        mx = self.mx
-        self.forward = jax.jit(lambda d: _depending_on(mjx.forward(mx, d), d.qpos))
-        self.physics_step = jax.jit(lambda d: mjx.step(mx, d))
+        # trace is reused, where a plain call re-traces MJX every time.
+        forward = self.physics.forward
+        self.forward = jax.jit(lambda d: _depending_on(forward(d), d.qpos))
         self.observe = jax.jit(self.observe, static_argnames="chunks")
         self.ik = jax.jit(self.ik)
-        self._reset_to = jax.jit(self._reset_to)
-        self._kinematic_move = jax.jit(self._kinematic_move)
+        self.reset_to = self._reset_to = jax.jit(self._reset_to)
+        self._kinematic_move = jax.jit(self.physics.kinematic_move, static_argnames="check")
+
+    @property
+    def data0(self):
+        return self.physics.data0
 
     # --- observation ------------------------------------------------------------------------
 
     def observe(self, data, rng=None, chunks: int | None = None) -> Observation:
         """The wrist camera's noisy (with ``rng``) depth and segmentation at ``data``'s arm pose,
-        cast in ``chunks`` pixel blocks (default ``EnvConfig.render_chunks``)."""
-        from mujoco import mjx
-
-        d = mjx.kinematics(self.mx, data)
-        d = mjx.camlight(self.mx, d)
-        w, cam = self.world, self.world.camera_id
-        pos, mat = d.cam_xpos[cam], d.cam_xmat[cam]
-        depth, seg = render_depth(self.mx, d, pos, mat, self.rays, self.z_per_m, w.geom_object,
-                                  RAY_GEOMGROUP, w.camera.near, w.camera.far,
-                                  w.camera.resolution, chunks or self.cfg.render_chunks)
+        cast in ``chunks`` pixel blocks (default ``EnvConfig.render_chunks``; MJX only)."""
+        w = self.world
+        depth, seg, pos, mat = self.physics.render(data, chunks or self.cfg.render_chunks)
         if rng is not None and (w.camera.noise_a > 0 or w.camera.noise_b > 0):
             depth = add_depth_noise(rng, depth, w.camera.noise_a, w.camera.noise_b)
         return Observation(depth, seg, pos, mat)
@@ -196,13 +178,17 @@ class GraspEnv:
         k = jax.random.randint(pick, (), 0, self.bank_qpos.shape[0])
         return self._reset_to(rng, k)
 
+    def _scene_data(self, k):
+        """Physics state of arrangement ``k`` of the bank, at rest."""
+        q = self.bank_qpos[k]
+        data = _depending_on(self.physics.data0, k)
+        data = data.replace(qpos=q, ctrl=data.ctrl.at[self.arm_act].set(q[self.arm_qadr]))
+        return self.forward(data)
+
     def _reset_to(self, rng, k) -> State:
         """A fresh episode on arrangement ``k`` of the bank (the first observation is noisy
-        like every later one)."""
-        q = self.bank_qpos[k]
-        data = _depending_on(self.data0, k)
-        data = data.replace(qpos=q, ctrl=data.ctrl.at[self.arm_act].set(q[self.arm_qadr]))
-        data = self.forward(data)
+        like every later one). Public as ``reset_to``: jitted, vmap it over envs."""
+        data = self._scene_data(k)
         rng, obs_rng = jax.random.split(rng)
         n = self.world.num_objects
         info = {"rng": rng, "scene": k, "targets": self.bank_targets[k],
@@ -216,40 +202,14 @@ class GraspEnv:
 
     # --- motion helpers ---------------------------------------------------------------------
 
-    def _collides(self, data, arm_only: jax.Array):
-        """Robot contact deeper than cfg.collision_depth with the scene (arm links, or table)."""
-        c = data._impl.contact
-        g1, g2 = c.geom[:, 0], c.geom[:, 1]
-        deep = c.dist < -self.cfg.collision_depth
-        robot_scene = self.robot_geom[g1] ^ self.robot_geom[g2]
-        arm = self.arm_geom[g1] | self.arm_geom[g2]
-        table = self.table_geom[g1] | self.table_geom[g2]
-        bad = jnp.where(arm_only, arm | table, True)
-        return jnp.any(deep & robot_scene & bad)
-
-    def _kinematic_move(self, data, q_from, q_to):
-        """Place the arm at q_to; True if the straight joint path hits the scene on the way."""
-        from mujoco import mjx
-
-        def check(alpha):
-            q = q_from + alpha * (q_to - q_from)
-            d = mjx.kinematics(self.mx, data.replace(qpos=data.qpos.at[self.arm_qadr].set(q)))
-            d = mjx.collision(self.mx, d)
-            return self._collides(d, jnp.array(True))
-
-        alphas = jnp.linspace(0.0, 1.0, self.cfg.collision_checks + 1)[1:]
-        hit = jnp.any(jax.vmap(check)(alphas))
-        qpos = data.qpos.at[self.arm_qadr].set(q_to)
-        qvel = data.qvel.at[self.arm_vadr].set(0.0)
-        ctrl = data.ctrl.at[self.arm_act].set(q_to)
-        return data.replace(qpos=qpos, qvel=qvel, ctrl=ctrl), hit
-
-    def _simulate(self, data, waypoints, phases):
+    def _simulate(self, data, waypoints, phases, active=None):
         """Drive the arm through joint ``waypoints`` (K+1, 6) in ``phases`` of (seconds, gripper).
 
-        Phase k moves linearly from waypoint k to k+1 with the gripper control given; one
-        ``lax.scan`` over all physics steps (one compiled mjx.step). Returns the data and whether
-        the robot hit the scene (arm links, or the table) on the way.
+        Phase k moves linearly from waypoint k to k+1 with the gripper control given; every
+        physics step starts at the path's point and moves at the velocity reaching the next
+        one (the engine integrates the same motion: ARM_ARMATURE). Returns the data and whether
+        the robot hit the scene (arm links, or the table) on the way. ``active`` false: the
+        result will be discarded (the C backend then skips the simulation).
         """
         counts = [max(int(round(sec / self.dt)), 1) for sec, _ in phases]
         seg = np.concatenate([np.full(c, k) for k, c in enumerate(counts)])
@@ -257,19 +217,7 @@ class GraspEnv:
         grip = jnp.concatenate([jnp.full(c, g, jnp.float32) for c, (_, g) in zip(counts, phases)])
         targets = waypoints[seg] + alpha[:, None] * (waypoints[seg + 1] - waypoints[seg])
         starts = jnp.concatenate([waypoints[:1], targets[:-1]])
-
-        def body(carry, x):
-            d, hit = carry
-            q_start, q_target, g = x
-            # Kinematic arm: this step starts at q_start and moves at the velocity reaching
-            # q_target in one step; the engine integrates the same motion (ARM_ARMATURE).
-            d = d.replace(qpos=d.qpos.at[self.arm_qadr].set(q_start),
-                          qvel=d.qvel.at[self.arm_vadr].set((q_target - q_start) / self.dt),
-                          ctrl=d.ctrl.at[self.arm_act].set(q_target).at[self.finger_act].set(g))
-            d = self.physics_step(d)
-            return (d, hit | self._collides(d, jnp.array(True))), None
-
-        (data, hit), _ = jax.lax.scan(body, (data, jnp.array(False)), (starts, targets, grip))
+        data, hit = self.physics.simulate(data, starts, targets, grip, active)
         data = data.replace(qpos=data.qpos.at[self.arm_qadr].set(waypoints[-1]),
                             qvel=data.qvel.at[self.arm_vadr].set(0.0))
         return data, hit
@@ -311,16 +259,17 @@ class GraspEnv:
             route = (q_now, q_pre)
         opening = GRIPPER_OPEN
         d = d.replace(ctrl=d.ctrl.at[self.finger_act].set(opening))
+        execute = jnp.asarray(action.execute, bool)
         d, hit_sim = self._simulate(
             d, jnp.stack([q_pre, q_grasp, q_grasp, q_lift, q_lift]),
             [(cfg.approach_seconds, opening), (cfg.close_seconds, GRIPPER_CLOSED),
-             (cfg.lift_seconds, GRIPPER_CLOSED), (cfg.hold_seconds, GRIPPER_CLOSED)])
+             (cfg.lift_seconds, GRIPPER_CLOSED), (cfg.hold_seconds, GRIPPER_CLOSED)],
+            active=reachable & ~hit_move & execute)
         rise = d.qpos[self.object_qadr + 2] - z0
         rise = jnp.where(state.info["removed"], -jnp.inf, rise)
         grasped = jnp.argmax(rise)
         lifted = rise[grasped] >= cfg.lift_success
         collided = hit_move | hit_sim
-        execute = jnp.asarray(action.execute, bool)
         feasible = reachable & ~collided & execute
         outcome = jnp.where(~execute, NO_GRASP, jnp.where(
             ~feasible, INFEASIBLE, jnp.where(lifted, SUCCESS, FAILURE)))
@@ -337,9 +286,16 @@ class GraspEnv:
                          d.qvel)
         d = d.replace(qpos=qpos, qvel=qvel, ctrl=d.ctrl.at[self.finger_act].set(GRIPPER_OPEN))
         q_end = d.qpos[self.arm_qadr]
-        d, _ = self._kinematic_move(d, q_end, action.view_q)
+        d, _ = self._kinematic_move(d, q_end, action.view_q, check=False)
+        # A non-finite (diverged) simulation: this env restarts its scene, counted.
+        finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
+        d = jax.tree_util.tree_map(lambda a, b: jnp.where(finite, a, b), d,
+                                   self._scene_data(state.info["scene"]))
         d = self.forward(d)
-        removed = state.info["removed"] | (success & (jnp.arange(self.world.num_objects) == grasped))
+        outcome = jnp.where(finite, outcome, FAILURE)
+        success = success & finite
+        removed = jnp.where(finite, state.info["removed"], False) | (
+            success & (jnp.arange(self.world.num_objects) == grasped))
         target_hit = success & state.info["targets"][grasped]
         motion = jnp.where(feasible, self.motion_time(*route, q_grasp, q_lift, action.view_q),
                            self.motion_time(q_now, action.view_q))
@@ -356,20 +312,9 @@ class GraspEnv:
         reward = jnp.where(success, 10.0, jnp.where(outcome == INFEASIBLE, -2.0, -1.0)
                            ).astype(jnp.float32)
         metrics = {**state.metrics, "success": success.astype(jnp.float32),
-                   "target_success": target_hit.astype(jnp.float32)}
-        new = State(d, self.observe(d, obs_rng), reward, target_hit, metrics, info)
-        return self._reset_if_nonfinite(new, state)
-
-    def _reset_if_nonfinite(self, new: State, old: State) -> State:
-        finite = jnp.all(jnp.isfinite(new.data.qpos)) & jnp.all(jnp.isfinite(new.data.qvel))
-        fresh = self._reset_to(new.info["rng"], old.info["scene"])
-        fresh_info = {**fresh.info, "outcome": jnp.array(FAILURE, jnp.int32),
-                      "grasps": new.info["grasps"], "motion_time": new.info["motion_time"]}
-        fresh = fresh.replace(info=fresh_info, reward=jnp.array(-1.0, jnp.float32),
-                             done=jnp.array(True))
-        out = jax.tree_util.tree_map(lambda a, b: jnp.where(finite, a, b), new, fresh)
-        metrics = {**new.metrics, "nonfinite": new.metrics["nonfinite"] + (~finite).astype(jnp.int32)}
-        return out.replace(metrics=metrics)
+                   "target_success": target_hit.astype(jnp.float32),
+                   "nonfinite": state.metrics["nonfinite"] + (~finite).astype(jnp.int32)}
+        return State(d, self.observe(d, obs_rng), reward, target_hit | ~finite, metrics, info)
 
 
 # The fields of an mjx.Data that physics reads (MuJoCo's mjSTATE_FULLPHYSICS and the user

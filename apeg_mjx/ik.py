@@ -136,29 +136,70 @@ def _orientation_error(R: jnp.ndarray, Rt: jnp.ndarray) -> jnp.ndarray:
     return v * scale
 
 
+def _quat_mat(q) -> np.ndarray:
+    R = np.zeros(9)
+    mujoco.mju_quat2Mat(R, np.asarray(q, np.float64))
+    return R.reshape(3, 3)
+
+
+def make_chain_fk(model: mujoco.MjModel, site: str):
+    """A jittable ``fk(q) -> (pos (3,), rot (3, 3))`` of ``site`` over the six arm joints.
+
+    The kinematic chain from the world to the site's body, read from ``model``: each body's
+    fixed offset (body_pos, body_quat), then a rotation about each arm hinge (jnt_axis through
+    jnt_pos, by q - qpos0); no other joint may lie on the chain. Twelve small matrix products,
+    where MJX's kinematics of the whole model cost XLA's CPU about 1000 times more per solve.
+    """
+    sid = model.site(site).id
+    chain, b = [], int(model.site_bodyid[sid])
+    while b != 0:
+        chain.append(b)
+        b = int(model.body_parentid[b])
+    arm = {model.joint(j).id: i for i, j in enumerate(robot.ARM_JOINTS)}
+    links = []  # (offset pos, offset rot, arm index or -1, joint axis, joint pos)
+    for b in chain[::-1]:
+        joints = range(model.body_jntadr[b], model.body_jntadr[b] + model.body_jntnum[b])
+        if len(joints) > 1 or any(j not in arm for j in joints):
+            raise ValueError(f"make_chain_fk: body {model.body(b).name!r} on the chain to "
+                             f"{site!r} has joints other than one arm hinge")
+        j = joints[0] if len(joints) else -1
+        links.append((np.asarray(model.body_pos[b]), _quat_mat(model.body_quat[b]),
+                      arm.get(j, -1), np.asarray(model.jnt_axis[j]) if j >= 0 else np.zeros(3),
+                      np.asarray(model.jnt_pos[j]) if j >= 0 else np.zeros(3),
+                      float(model.qpos0[model.jnt_qposadr[j]]) if j >= 0 else 0.0))
+    site_pos, site_rot = np.asarray(model.site_pos[sid]), _quat_mat(model.site_quat[sid])
+
+    def axis_rot(axis, angle):
+        k = jnp.asarray(axis, jnp.float32)
+        K = jnp.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+        return jnp.eye(3) + jnp.sin(angle) * K + (1.0 - jnp.cos(angle)) * (K @ K)
+
+    def fk(q):
+        p, R = jnp.zeros(3), jnp.eye(3)
+        for off_p, off_R, i, axis, jpos, q0 in links:
+            p, R = p + R @ jnp.asarray(off_p, jnp.float32), R @ jnp.asarray(off_R, jnp.float32)
+            if i >= 0:
+                Rj = axis_rot(axis, q[i] - q0)
+                jp = jnp.asarray(jpos, jnp.float32)
+                p, R = p + R @ (jp - Rj @ jp), R @ Rj
+        return p + R @ jnp.asarray(site_pos, jnp.float32), R @ jnp.asarray(site_rot, jnp.float32)
+
+    return fk
+
+
 def make_jax_ik(camera: robot.CameraConfig = robot.CameraConfig(), site: str = robot.PINCH_SITE,
                 iters: int = 60, damping: float = 1e-2):
     """A jittable ``solve(q0, pos, rot) -> (q, ok, pos_err, rot_err)`` for one target.
 
-    Damped least squares on MJX forward kinematics of the robot-only model: each iteration
+    Damped least squares on the robot's forward kinematics (``make_chain_fk``): each iteration
     dq = J^T (J J^T + damping^2 I)^-1 e, clipped to the joint limits, with e the 6-D pose error
     (metres, radians). vmap it over envs or candidate grasps.
     """
-    from mujoco import mjx
-
     model = robot.arm_model(camera)
-    mx = mjx.put_model(model)
-    qadr = jnp.asarray(robot.arm_qpos_addr(model))
-    sid = model.site(site).id
     jids = [model.joint(j).id for j in robot.ARM_JOINTS]
     lo = jnp.asarray(model.jnt_range[jids, 0])
     hi = jnp.asarray(model.jnt_range[jids, 1])
-    qpos0 = jnp.asarray(model.qpos0)
-    data0 = mjx.make_data(mx)
-
-    def fk(q):
-        d = mjx.kinematics(mx, data0.replace(qpos=qpos0.at[qadr].set(q)))
-        return d.site_xpos[sid], d.site_xmat[sid]
+    fk = make_chain_fk(model, site)
 
     def error(q, pos, rot):
         p, R = fk(q)

@@ -41,6 +41,7 @@ class World:
     camera: robot.CameraConfig
     model: mujoco.MjModel
     mx: object  # mjx.Model
+    c_model: mujoco.MjModel  # the same world for MuJoCo C, with the collision sensors
     object_qadr: np.ndarray  # (N,) qpos address of each object's free joint
     object_vadr: np.ndarray  # (N,) qvel address
     object_body: np.ndarray  # (N,) body id
@@ -80,6 +81,10 @@ def build_world(scene: Scene, camera: robot.CameraConfig = robot.CameraConfig(),
     spec.option.iterations = solver_iterations
     spec.option.ls_iterations = ls_iterations
     model = spec.compile()
+    from apeg_mjx.physics import add_collision_sensors
+
+    add_collision_sensors(spec, model)
+    c_model = spec.compile()
     n = len(scene.object_names)
     bodies = np.array([model.body(body_name(i)).id for i in range(n)])
     joints = [model.joint(f"{body_name(i)}_free").id for i in range(n)]
@@ -88,7 +93,7 @@ def build_world(scene: Scene, camera: robot.CameraConfig = robot.CameraConfig(),
     arm_j = [model.joint(j).id for j in robot.ARM_JOINTS]
     # (model.qpos0 must stay as compiled: MuJoCo measures hinge angles from it.)
     return World(
-        scene=scene, camera=camera, model=model, mx=mjx.put_model(model),
+        scene=scene, camera=camera, model=model, mx=mjx.put_model(model), c_model=c_model,
         object_qadr=model.jnt_qposadr[joints].copy(), object_vadr=model.jnt_dofadr[joints].copy(),
         object_body=bodies, geom_object=body_to_object[model.geom_bodyid],
         arm_qadr=model.jnt_qposadr[arm_j].copy(), arm_vadr=model.jnt_dofadr[arm_j].copy(),

@@ -1,0 +1,372 @@
+"""Physics backends behind ``GraspEnv``: MJX inside jit, or MuJoCo C on host threads.
+
+Every backend offers the same jittable operations on one env's physics state (vmap them over
+envs), with the same meaning:
+
+- ``data0``: the state template; ``forward(d)``: derived quantities at ``d``'s state;
+- ``kinematic_move(d, q_from, q_to, check)``: the arm placed at ``q_to``, and whether the
+  straight joint path hit the scene at ``collision_checks`` waypoints (``check``);
+- ``simulate(d, starts, targets, grip, active)``: the kinematically driven arm (per physics
+  step its joints start at ``starts[t]`` and move at the velocity that reaches ``targets[t]``),
+  the gripper control ``grip[t]`` and contact physics for every object; returns the state and
+  whether the robot hit the scene (an arm link touching anything, or any robot geom touching
+  the table, deeper than ``collision_depth``) on any step;
+- ``render(d)``: the wrist camera's depth (z-depth, m, 0 = no return) and segmentation (object
+  index, -1 = table or none), camera position and camera-to-world rotation.
+
+``c`` runs MuJoCo C through ``mujoco.batch.Batch`` (MuJoCo's own thread pool across
+simulations, float64) behind ``jax.pure_callback``: the jitted programs stay whole, and only
+the compact state (qpos, qvel, act, ctrl, warm start, time: float32) and the images cross
+between device and host. The collision check reads contact sensors added to the C model (one
+per arm link, one robot-table), which MuJoCo evaluates in the same step as MJX's contact list.
+MuJoCo's automatic reset on a diverged state is disabled, so a diverged simulation's state
+turns non-finite, as MJX's does, and the env resets that one env.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+
+from apeg_mjx.assets import ur5e_robotiq as robot
+
+IMPLS = ("auto", "c", "jax", "warp")
+# What ``impl="auto"`` picks, by JAX's default backend: bench_env.py's grasp-observe cycles.
+AUTO_IMPL = {"cpu": "c", "gpu": "c", "cuda": "c", "tpu": "jax"}
+
+
+def resolve_impl(impl: str) -> str:
+    """The concrete backend for ``impl`` ("auto": by JAX's default device, ``AUTO_IMPL``)."""
+    if impl not in IMPLS:
+        raise ValueError(f"EnvConfig.impl={impl!r} is not one of {IMPLS}")
+    if impl == "auto":
+        return AUTO_IMPL.get(jax.default_backend(), "c")
+    if impl == "warp":
+        import importlib.util
+
+        if importlib.util.find_spec("warp") is None:
+            raise ValueError("EnvConfig.impl='warp' needs the warp-lang package (mujoco-mjx's "
+                             "'warp' extra), which is not installed here; use impl='c' or 'jax'")
+    return impl
+
+
+def default_threads() -> int:
+    """The CPU cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def robot_geom_masks(m) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Bool masks (ngeom,) of a world model's geoms: the robot's, the arm links' (robot, not
+    gripper) and the table's (world body): what counts as a collision."""
+    robot_body = np.zeros(m.nbody, bool)
+    robot_body[m.body(robot.PREFIX + "base").id:] = True  # the robot is attached last
+    gripper_first = m.body(robot.GRIPPER + "base_mount").id
+    robot_geom = robot_body[m.geom_bodyid]
+    return robot_geom, robot_geom & (m.geom_bodyid < gripper_first), m.geom_bodyid == 0
+
+
+@struct.dataclass
+class CData:
+    """One simulation's integration state for the C backend (float32 in JAX, float64 in C)."""
+
+    time: jax.Array  # ()
+    qpos: jax.Array  # (nq,)
+    qvel: jax.Array  # (nv,)
+    act: jax.Array  # (na,)
+    ctrl: jax.Array  # (nu,)
+    qacc_warmstart: jax.Array  # (nv,)
+
+
+C_FIELDS = ("time", "qpos", "qvel", "act", "ctrl", "qacc_warmstart")
+
+
+class Physics:
+    """What the backends share: the world, the robot's index arrays, the check settings."""
+
+    def __init__(self, world, collision_checks: int, collision_depth: float):
+        m = world.model
+        self.world, self.model = world, m
+        self.collision_checks, self.collision_depth = collision_checks, collision_depth
+        self.dt = float(m.opt.timestep)
+        self.arm_qadr = np.asarray(world.arm_qadr)
+        self.arm_vadr = np.asarray(world.arm_vadr)
+        self.arm_act = np.asarray([m.actuator(robot.PREFIX + a).id for a in (
+            "shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")])
+        self.finger_act = m.actuator(robot.GRIPPER + "fingers_actuator").id
+
+    def _alphas(self) -> np.ndarray:
+        """Fractions of a straight joint path checked for collisions (the end included)."""
+        return np.linspace(0.0, 1.0, self.collision_checks + 1)[1:]
+
+
+class MjxPhysics(Physics):
+    """MJX (``jax`` or ``warp``) inside jit."""
+
+    def __init__(self, world, collision_checks: int, collision_depth: float, impl: str = "jax"):
+        from mujoco import mjx
+
+        from apeg_mjx.camera import pixel_rays
+
+        super().__init__(world, collision_checks, collision_depth)
+        self.impl = impl
+        self.mx = world.mx if impl == "jax" else mjx.put_model(world.model, impl=impl)
+        self.data0 = mjx.make_data(self.mx)
+        self.rays, self.z_per_m = pixel_rays(world.camera)
+        self.robot_geom, self.arm_geom, self.table_geom = (
+            jnp.asarray(g) for g in robot_geom_masks(world.model))
+        mx = self.mx
+        # Nested jits: traced once per argument shapes and reused (a plain call re-traces MJX).
+        self.forward = jax.jit(lambda d: mjx.forward(mx, d))
+        self._step = jax.jit(lambda d: mjx.step(mx, d))
+        self._check = jax.jit(self._check)
+
+    def _collides(self, data):
+        c = data._impl.contact
+        g1, g2 = c.geom[:, 0], c.geom[:, 1]
+        deep = c.dist < -self.collision_depth
+        robot_scene = self.robot_geom[g1] ^ self.robot_geom[g2]
+        bad = self.arm_geom[g1] | self.arm_geom[g2] | self.table_geom[g1] | self.table_geom[g2]
+        return jnp.any(deep & robot_scene & bad)
+
+    def _check(self, data, q):
+        from mujoco import mjx
+
+        d = mjx.kinematics(self.mx, data.replace(qpos=data.qpos.at[self.arm_qadr].set(q)))
+        return self._collides(mjx.collision(self.mx, d))
+
+    def kinematic_move(self, data, q_from, q_to, check: bool = True):
+        hit = jnp.array(False)
+        if check:
+            alphas = jnp.asarray(self._alphas(), jnp.float32)
+            qs = q_from + alphas[:, None] * (q_to - q_from)
+            hit = jnp.any(jax.vmap(self._check, in_axes=(None, 0))(data, qs))
+        return data.replace(qpos=data.qpos.at[self.arm_qadr].set(q_to),
+                            qvel=data.qvel.at[self.arm_vadr].set(0.0),
+                            ctrl=data.ctrl.at[self.arm_act].set(q_to)), hit
+
+    def simulate(self, data, starts, targets, grip, active=None):
+        def body(carry, x):
+            d, hit = carry
+            q_start, q_target, g = x
+            d = d.replace(qpos=d.qpos.at[self.arm_qadr].set(q_start),
+                          qvel=d.qvel.at[self.arm_vadr].set((q_target - q_start) / self.dt),
+                          ctrl=d.ctrl.at[self.arm_act].set(q_target).at[self.finger_act].set(g))
+            d = self._step(d)
+            return (d, hit | self._collides(d)), None
+
+        (data, hit), _ = jax.lax.scan(body, (data, jnp.array(False)), (starts, targets, grip))
+        return data, hit
+
+    def render(self, data, chunks: int = 1):
+        from mujoco import mjx
+
+        from apeg_mjx.camera import render_depth
+        from apeg_mjx.world import RAY_GEOMGROUP
+
+        w = self.world
+        d = mjx.camlight(self.mx, mjx.kinematics(self.mx, data))
+        pos, mat = d.cam_xpos[w.camera_id], d.cam_xmat[w.camera_id]
+        depth, seg = render_depth(self.mx, d, pos, mat, self.rays, self.z_per_m, w.geom_object,
+                                  RAY_GEOMGROUP, w.camera.near, w.camera.far,
+                                  w.camera.resolution, chunks)
+        return depth, seg, pos, mat
+
+
+def add_collision_sensors(spec: mujoco.MjSpec, model: mujoco.MjModel) -> None:
+    """Turns ``spec`` (compiled as ``model``) into the world for MuJoCo C: contact sensors for
+    the collision check (``found`` and ``dist`` of the deepest contact: one per arm link, then
+    robot vs table) and no automatic reset of a diverged state. Bodies, geoms and the state
+    layout stay ``model``'s; robot geoms never touch each other (contype 2, conaffinity 1), so
+    every contact of an arm link is one with the scene."""
+    m = model
+    gripper_first = m.body(robot.GRIPPER + "base_mount").id
+    base = m.body(robot.PREFIX + "base").id
+    found_dist = 1 | 8  # mjtConDataBit: found, dist
+    for b in range(base, gripper_first):
+        spec.add_sensor(name=f"collide_{m.body(b).name}", type=mujoco.mjtSensor.mjSENS_CONTACT,
+                        objtype=mujoco.mjtObj.mjOBJ_BODY, objname=m.body(b).name,
+                        intprm=[found_dist, 1, 1])  # reduce = mindist, num = 1
+    spec.add_sensor(name="collide_table", type=mujoco.mjtSensor.mjSENS_CONTACT,
+                    objtype=mujoco.mjtObj.mjOBJ_XBODY, objname=robot.PREFIX + "base",
+                    reftype=mujoco.mjtObj.mjOBJ_BODY, refname="world",
+                    intprm=[found_dist, 1, 1])
+    spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
+
+
+def _lead(x: np.ndarray, ndim: int) -> tuple:
+    return x.shape[:x.ndim - ndim]
+
+
+class CPhysics(Physics):
+    """MuJoCo C through ``mujoco.batch.Batch`` on ``threads`` host threads, behind
+    ``jax.pure_callback`` (vmapped callers hand it the whole batch at once)."""
+
+    impl = "c"
+
+    def __init__(self, world, collision_checks: int, collision_depth: float, threads: int = 0):
+        from apeg_mjx.camera import pixel_rays
+        from apeg_mjx.world import RAY_GEOMGROUP
+
+        super().__init__(world, collision_checks, collision_depth)
+        self.threads = threads or default_threads()
+        m = self.cmodel = world.c_model
+        self.data0 = CData(time=jnp.zeros((), jnp.float32),
+                           qpos=jnp.asarray(m.qpos0, jnp.float32),
+                           qvel=jnp.zeros(m.nv, jnp.float32), act=jnp.zeros(m.na, jnp.float32),
+                           ctrl=jnp.zeros(m.nu, jnp.float32),
+                           qacc_warmstart=jnp.zeros(m.nv, jnp.float32))
+        self._ndim = {f: np.ndim(getattr(self.data0, f)) for f in C_FIELDS}
+        rays, self.z_per_m = pixel_rays(world.camera)
+        self.rays = np.asarray(rays, np.float64)
+        self.geomgroup = np.asarray(RAY_GEOMGROUP, np.uint8)
+        self._batches: dict[int, object] = {}
+        self._lock = threading.Lock()
+        self.forward = lambda d: d  # derived quantities are computed in C where needed
+
+    # --- host side ---------------------------------------------------------------------------
+
+    def batch(self, n: int):
+        """The cached ``Batch`` of ``n`` simulations and its bound state views."""
+        if n not in self._batches:
+            from mujoco.batch import Batch
+
+            b = Batch(self.cmodel, n, min(self.threads, n))
+            views = {f: b.bind(f) for f in C_FIELDS}
+            self._batches[n] = (b, views, b.bind("sensordata"), b.bind("cam_xpos"),
+                                b.bind("cam_xmat"))
+        return self._batches[n]
+
+    def _load(self, fields: dict) -> tuple:
+        """Writes a batch of states (leading dims flattened) into a Batch; returns it, its
+        views, the leading shape and the count."""
+        lead = _lead(fields["qpos"], 1)
+        n = int(np.prod(lead))
+        b = self.batch(n)
+        for f in C_FIELDS:
+            v = np.asarray(fields[f], np.float64).reshape((n,) + b[1][f].shape[1:])
+            b[1][f][:] = v
+        return b, lead, n
+
+    def _save(self, views, lead) -> tuple:
+        return tuple(np.asarray(views[f], np.float32).reshape(lead + views[f].shape[1:])
+                     for f in C_FIELDS)
+
+    def _collided(self, sensordata: np.ndarray) -> np.ndarray:
+        found, dist = sensordata[:, 0::2], sensordata[:, 1::2]
+        return np.any((found > 0) & (dist < -self.collision_depth), axis=1)
+
+    def _host_move(self, *args):
+        fields, (q_from, q_to) = dict(zip(C_FIELDS, args[:6])), args[6:]
+        (b, views, sens, _, _), lead, n = self._load(fields)
+        q_from, q_to = q_from.reshape(n, 6), q_to.reshape(n, 6)
+        qpos = views["qpos"]
+        q_end = qpos.copy()
+        q_end[:, self.arm_qadr] = q_to
+        hit = np.zeros(n, bool)
+        for a in self._alphas():
+            qpos[:, self.arm_qadr] = q_from + a * (q_to - q_from)
+            b.forward()
+            hit |= self._collided(sens)
+        qpos[:] = q_end
+        views["qvel"][:, self.arm_vadr] = 0.0
+        views["ctrl"][:, self.arm_act] = q_to
+        return self._save(views, lead) + (hit.reshape(lead),)
+
+    def _host_simulate(self, *args):
+        fields = dict(zip(C_FIELDS, args[:6]))
+        starts, targets, grip, active = args[6:]
+        (b, views, sens, _, _), lead, n = self._load(fields)
+        steps = starts.shape[-2]
+        starts, targets = starts.reshape(n, steps, 6), targets.reshape(n, steps, 6)
+        grip = grip.reshape(n, steps)
+        ids = np.flatnonzero(active.reshape(n))
+        hit = np.zeros(n, bool)
+        if len(ids):
+            qpos, qvel, ctrl = views["qpos"], views["qvel"], views["ctrl"]
+            qa, va = np.ix_(ids, self.arm_qadr), np.ix_(ids, self.arm_vadr)
+            ca = np.ix_(ids, self.arm_act)
+            for t in range(steps):
+                qpos[qa] = starts[ids, t]
+                qvel[va] = (targets[ids, t] - starts[ids, t]) / self.dt
+                ctrl[ca] = targets[ids, t]
+                ctrl[ids, self.finger_act] = grip[ids, t]
+                b.step(ids)
+                hit[ids] |= self._collided(sens[ids])
+        return self._save(views, lead) + (hit.reshape(lead),)
+
+    def _host_render(self, *args):
+        fields = dict(zip(C_FIELDS, args))
+        (b, _, _, cam_xpos, cam_xmat), lead, n = self._load(fields)
+        b.forward(stage=mujoco.mjtStage.mjSTAGE_POS)
+        cam = self.world.camera_id
+        pos = cam_xpos[:, cam].copy()
+        mat = cam_xmat[:, cam].reshape(n, 3, 3).copy()
+        dirs = np.einsum("rj,nij->nri", self.rays, mat)
+        dist, gid = b.ray(pos[:, None, :], dirs, self.geomgroup)
+        camera = self.world.camera
+        depth = np.where(dist >= 0, dist * self.z_per_m, 0.0)
+        depth = np.where((depth >= camera.near) & (depth <= camera.far), depth, 0.0)
+        seg = np.where((depth > 0) & (gid >= 0), self.world.geom_object[np.maximum(gid, 0)], -1)
+        res = (camera.resolution, camera.resolution)
+        return (depth.reshape(lead + res).astype(np.float32),
+                seg.reshape(lead + res).astype(np.int32),
+                pos.reshape(lead + (3,)).astype(np.float32),
+                mat.reshape(lead + (3, 3)).astype(np.float32))
+
+    def _call(self, fn, out, *args):
+        def locked(*a):
+            with self._lock:
+                return fn(*(np.asarray(x) for x in a))
+
+        return jax.pure_callback(locked, out, *args, vmap_method="broadcast_all")
+
+    # --- jittable side -----------------------------------------------------------------------
+
+    def _state_spec(self):
+        return tuple(jax.ShapeDtypeStruct(getattr(self.data0, f).shape, jnp.float32)
+                     for f in C_FIELDS)
+
+    def _args(self, data) -> tuple:
+        return tuple(jnp.asarray(getattr(data, f), jnp.float32) for f in C_FIELDS)
+
+    def kinematic_move(self, data, q_from, q_to, check: bool = True):
+        if not check:
+            return data.replace(qpos=data.qpos.at[self.arm_qadr].set(q_to),
+                                qvel=data.qvel.at[self.arm_vadr].set(0.0),
+                                ctrl=data.ctrl.at[self.arm_act].set(q_to)), jnp.array(False)
+        out = self._state_spec() + (jax.ShapeDtypeStruct((), jnp.bool_),)
+        res = self._call(self._host_move, out, *self._args(data),
+                         jnp.asarray(q_from, jnp.float32), jnp.asarray(q_to, jnp.float32))
+        return CData(*res[:6]), res[6]
+
+    def simulate(self, data, starts, targets, grip, active=None):
+        active = jnp.array(True) if active is None else jnp.asarray(active, bool)
+        out = self._state_spec() + (jax.ShapeDtypeStruct((), jnp.bool_),)
+        res = self._call(self._host_simulate, out, *self._args(data),
+                         jnp.asarray(starts, jnp.float32), jnp.asarray(targets, jnp.float32),
+                         jnp.asarray(grip, jnp.float32), active)
+        return CData(*res[:6]), res[6]
+
+    def render(self, data, chunks: int = 1):
+        r = self.world.camera.resolution
+        out = (jax.ShapeDtypeStruct((r, r), jnp.float32), jax.ShapeDtypeStruct((r, r), jnp.int32),
+               jax.ShapeDtypeStruct((3,), jnp.float32), jax.ShapeDtypeStruct((3, 3), jnp.float32))
+        return self._call(self._host_render, out, *self._args(data))
+
+
+def make_physics(world, impl: str, collision_checks: int, collision_depth: float,
+                 threads: int = 0) -> Physics:
+    """The backend ``impl`` ("auto", "c", "jax", "warp") for ``world``."""
+    impl = resolve_impl(impl)
+    if impl == "c":
+        return CPhysics(world, collision_checks, collision_depth, threads)
+    return MjxPhysics(world, collision_checks, collision_depth, impl)
