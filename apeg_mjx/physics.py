@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import os
 import threading
+import time
 
 import jax
 import jax.numpy as jnp
@@ -230,6 +231,7 @@ class CPhysics(Physics):
         self.geomgroup = np.asarray(RAY_GEOMGROUP, np.uint8)
         self._batches: dict[int, object] = {}
         self._lock = threading.Lock()
+        self.host_seconds = 0.0  # spent in MuJoCo C calls (and their copies), for benchmarks
         self.forward = lambda d: d  # derived quantities are computed in C where needed
 
     # --- host side ---------------------------------------------------------------------------
@@ -325,7 +327,10 @@ class CPhysics(Physics):
     def _call(self, fn, out, *args):
         def locked(*a):
             with self._lock:
-                return fn(*(np.asarray(x) for x in a))
+                t0 = time.perf_counter()
+                out = fn(*(np.asarray(x) for x in a))
+                self.host_seconds += time.perf_counter() - t0
+                return out
 
         return jax.pure_callback(locked, out, *args, vmap_method="broadcast_all")
 

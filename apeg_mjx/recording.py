@@ -103,9 +103,9 @@ class Recorder:
                     origins=tip - 0.06 * app, vectors=0.06 * app,
                     colors=np.stack([40 * np.ones_like(conf), 80 + 175 * conf, 40 * np.ones_like(conf)],
                                     -1).astype(np.uint8)))
-            xpos = np.asarray(jax.device_get(one.data.xpos))
-            self.rec.log(f"{base}/robot", rr.LineStrips3D([xpos[robot_bodies]], colors=[200, 200, 200]))
             q = np.asarray(jax.device_get(one.data.qpos))
+            xpos = _body_positions(model, q)  # MuJoCo C kinematics: any physics backend
+            self.rec.log(f"{base}/robot", rr.LineStrips3D([xpos[robot_bodies]], colors=[200, 200, 200]))
             obj = np.stack([q[a:a + 3] for a in runner.loop.env.world.object_qadr])
             on_table = np.linalg.norm(obj[:, :2], axis=1) < 1.0
             self.rec.log(f"{base}/objects", rr.Points3D(
@@ -138,6 +138,16 @@ def _voxel_centres(grid: raycast.GridConfig) -> np.ndarray:
     ii, jj, kk = np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz), indexing="ij")
     idx = np.stack([ii, jj, kk], -1).reshape(-1, 3)
     return np.asarray(grid.origin) + (idx + 0.5) * grid.voxel
+
+
+def _body_positions(model, qpos) -> np.ndarray:
+    """World positions (nbody, 3) of the bodies at ``qpos``."""
+    import mujoco
+
+    d = mujoco.MjData(model)
+    d.qpos[:] = qpos
+    mujoco.mj_kinematics(model, d)
+    return d.xpos.copy()
 
 
 def _robot_bodies(model) -> np.ndarray:

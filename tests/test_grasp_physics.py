@@ -1,6 +1,6 @@
 """The grasp module's top-scored candidate, executed in MJX physics, on isolated objects.
 
-The real pipeline: the env renders the start view, ``ClosedLoop.propose`` grounds, crops the
+On each physics backend (MuJoCo C and MJX). The real pipeline: the env renders the start view, ``ClosedLoop.propose`` grounds, crops the
 target's cloud and generates candidates, the most confident one is executed. 10 settled random
 poses each of a 4 cm box and a 66 mm soda can (lying on its side); at least 90 % must be
 lifted, and no candidate may exceed the stroke or collide with the observed cloud.
@@ -19,14 +19,16 @@ SEEDS = 10
 OBJECTS = ("block_red", "can_soda")
 
 
-@pytest.fixture(scope="module")
-def isolated_run():
+@pytest.fixture(scope="module", params=["c", "jax"])
+def isolated_run(request):
+    """The pipeline's top candidate on every isolated pose, on each physics backend."""
+    from apeg_mjx.env import EnvConfig
     from apeg_mjx.loop import ClosedLoop
     from apeg_mjx.world import build_world
 
     scenes = isolated_scenes(OBJECTS, SEEDS)
     world = build_world(scenes[0])
-    loop = ClosedLoop.build(world, scenes)
+    loop = ClosedLoop.build(world, scenes, EnvConfig(impl=request.param))
     n = len(scenes)
 
     @jax.jit

@@ -77,6 +77,30 @@ def test_depth_and_segmentation_match_mujoco_c(moderate_scene, view_q):
     assert np.isclose(f, 32 / np.tan(np.radians(29.0)))
 
 
+def test_backends_render_the_same_depth_and_segmentation(moderate_scene, view_q):
+    """The env's wrist image from the c backend (``Batch.ray``) and the jax one (``mjx.ray``)
+    agree within 1e-4 m and in every segment id, and c's equals MuJoCo C's ``mj_multiRay``."""
+    from apeg_mjx.camera import render_depth_c
+    from apeg_mjx.physics import make_physics
+
+    world = build_world(moderate_scene)
+    q = initial_qpos(world, view_q)
+    images = {}
+    for impl in ("c", "jax"):
+        phys = make_physics(world, impl, 8, 0.002)
+        data = phys.data0.replace(qpos=jnp.asarray(q, jnp.float32))
+        # Two envs (vmapped: the c backend gets the batch in one call).
+        depth, seg, pos, mat = jax.jit(jax.vmap(phys.render))(
+            jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), data))
+        images[impl] = np.asarray(depth[1]), np.asarray(seg[1])
+    ref_depth, ref_seg, _, _ = render_depth_c(world, q.astype(np.float32))
+    np.testing.assert_allclose(images["c"][0], ref_depth, atol=1e-6)
+    np.testing.assert_array_equal(images["c"][1], ref_seg)
+    assert np.abs(images["c"][0] - images["jax"][0]).max() < 1e-4
+    np.testing.assert_array_equal(images["c"][1], images["jax"][1])
+    assert len(np.unique(ref_seg[ref_seg >= 0])) >= 5  # the camera sees the pile
+
+
 def test_mink_ik_reaches_fk_targets_and_reports_unreachable(mink_ik, view_q):
     rng = np.random.default_rng(1)
     for _ in range(8):
@@ -124,15 +148,16 @@ def test_view_table_keeps_only_reachable_views(mink_ik, tmp_path, monkeypatch):
     np.testing.assert_array_equal(again.joints, table.joints)
 
 
-@pytest.fixture(scope="session")
-def box_env():
-    from apeg_mjx.env import BatchedGraspEnv, GraspEnv, scene_bank
+@pytest.fixture(scope="session", params=["c", "jax"])
+def box_env(request):
+    """The isolated 4 cm box, 2 envs, on each physics backend."""
+    from apeg_mjx.env import BatchedGraspEnv, EnvConfig, GraspEnv, scene_bank
 
     scene = Scene("Give me the block", "block", ("block_red",),
                   np.array([[0.05, 0.0, 0.02, 1.0, 0.0, 0.0, 0.0]]), (0,))
     world = build_world(scene)
     bank_q, bank_t = scene_bank(world, [scene])
-    return BatchedGraspEnv(GraspEnv(world, bank_q, bank_t))
+    return BatchedGraspEnv(GraspEnv(world, bank_q, bank_t, EnvConfig(impl=request.param)))
 
 
 def _action(positions, view_q):
@@ -179,8 +204,9 @@ def test_a_state_cut_to_its_physics_inputs_steps_the_same(box_env, view_q):
     state = box_env.step(box_env.reset(keys),
                          _action([[0.2, 0.15, 0.025], [0.05, 0.0, 0.025]], view_q))
     small = compact_state(state)
-    assert sum(x.size for x in jax.tree_util.tree_leaves(small.data)) < 0.2 * sum(
-        x.size for x in jax.tree_util.tree_leaves(state.data))
+    if box_env.env.impl == "jax":  # the c backend's state holds only its inputs already
+        assert sum(x.size for x in jax.tree_util.tree_leaves(small.data)) < 0.2 * sum(
+            x.size for x in jax.tree_util.tree_leaves(state.data))
     again = expand_state(small, box_env.reset(keys))
     act = _action([[0.05, 0.0, 0.025], [0.2, 0.15, 0.025]], view_q)
     a, b = box_env.step(state, act), box_env.step(again, act)

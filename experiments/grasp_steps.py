@@ -1,0 +1,141 @@
+"""Grasp outcomes against the physics step budget, and between backends, on fixed clutter grasps.
+
+The fixed grasps: on each committed moderate case (20 objects) at the start view, the grasp
+module's ``--per-case`` most confident candidates (the confidence pick and the next ones, on the
+target or, where none is graspable, on its neighbours), each executed alone from the same start
+state. Every setting executes the same grasps from the same states; an outcome agrees with the
+reference when the outcome class (success / failure / infeasible) and the object lifted are the
+same. Settings: the physics timestep, and a factor on every phase's duration (approach, close,
+lift, hold), so ``steps`` = (0.8 s x factor) / timestep; the reference is the package's.
+
+    python experiments/grasp_steps.py --impl c                       # the step-budget sweep
+    python experiments/grasp_steps.py --impl c jax --settings 0.002:1   # backends agreement
+
+Prints a table: per backend and setting, physics steps per grasp, the rate of outcomes equal to
+the reference's (the first backend's package setting), successes, and grasp attempts/s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import dataclasses
+import json
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+from apeg_mjx.env import EnvConfig, GraspAction
+from apeg_mjx.io_utils import atomic_write_text
+from apeg_mjx.loop import ClosedLoop
+from apeg_mjx.world import build_world
+
+console = Console(width=int(os.environ.get("COLUMNS", 160)))
+PHASES = ("approach_seconds", "close_seconds", "lift_seconds", "hold_seconds")
+DEFAULT_SETTINGS = ("0.002:1", "0.002:0.75", "0.002:0.5", "0.004:1", "0.004:0.75", "0.004:0.5",
+                    "0.005:0.6", "0.008:1")
+
+
+def fixed_grasps(scenes, per_case: int):
+    """(start state (G,), actions (G,), case of each) for the top ``per_case`` candidates."""
+    world = build_world(scenes[0])
+    loop = ClosedLoop.build(world, scenes, EnvConfig(impl="c"))
+    n = len(scenes)
+    keys = jax.random.split(jax.random.PRNGKey(0), n)
+
+    @jax.jit
+    def start(keys):
+        st = jax.vmap(loop.env.reset_to)(keys, jnp.arange(n))
+        return st, jax.vmap(loop.propose)(st, keys)
+
+    st, prop = jax.device_get(start(keys))
+    rows = []
+    for c in range(n):
+        order = np.argsort(-np.where(prop.mask[c], prop.score[c], -1.0))
+        rows += [(c, int(k)) for k in order[:per_case] if prop.mask[c, k]]
+    case = np.array([r[0] for r in rows])
+    k = np.array([r[1] for r in rows])
+    view_q = np.asarray(loop.view_q)[np.asarray(prop.view)[case]]
+    act = GraspAction(pos=prop.pos[case, k], rot=prop.rot[case, k], width=prop.width[case, k],
+                      view_q=view_q, execute=np.ones(len(rows), bool))
+    return world, case, act
+
+
+def run_setting(world, scenes, case, act, impl: str, dt: float, factor: float, threads: int):
+    m, cm = copy.copy(world.model), copy.copy(world.c_model)
+    m.opt.timestep = cm.opt.timestep = dt
+    from mujoco import mjx
+
+    w = dataclasses.replace(world, model=m, c_model=cm,
+                            mx=mjx.put_model(m) if impl != "c" else world.mx)
+    base = EnvConfig()
+    cfg = EnvConfig(impl=impl, threads=threads,
+                    **{p: getattr(base, p) * factor for p in PHASES})
+    loop = ClosedLoop.build(w, scenes, cfg)
+    env = loop.env
+    G = len(case)
+
+    @jax.jit
+    def grasp(keys, act):
+        st = jax.vmap(env.reset_to)(keys, jnp.asarray(case))
+        out = jax.vmap(env.step)(st, act)
+        return out.info["outcome"], out.info["grasped"]
+
+    keys = jax.random.split(jax.random.PRNGKey(1), G)
+    compiled = grasp.lower(keys, act).compile()
+    t0 = time.perf_counter()
+    outcome, grasped = jax.device_get(compiled(keys, act))
+    secs = time.perf_counter() - t0
+    steps = sum(max(int(round(getattr(cfg, p) / dt)), 1) for p in PHASES)
+    return {"impl": env.impl, "dt": dt, "factor": factor, "steps": steps,
+            "outcome": outcome.tolist(), "grasped": grasped.tolist(), "seconds": secs,
+            "grasps_per_s": G / secs}
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--impl", nargs="+", default=["c"], choices=["c", "jax", "warp"])
+    p.add_argument("--settings", nargs="+", default=list(DEFAULT_SETTINGS),
+                   metavar="TIMESTEP:FACTOR", help="physics timestep (s) and phase-time factor")
+    p.add_argument("--per-case", type=int, default=20, help="grasps per moderate case")
+    p.add_argument("--threads", type=int, default=0, help="c backend threads (0 = all)")
+    p.add_argument("--json", default=None)
+    args = p.parse_args(argv)
+    from apeg_mjx.eval import load_cases
+
+    scenes = load_cases("experiments/cases/moderate")
+    world, case, act = fixed_grasps(scenes, args.per_case)
+    console.print(f"{len(case)} fixed grasps on {len(scenes)} moderate cases; jax "
+                  f"{jax.__version__} {jax.devices()}")
+    rows = []
+    for impl in args.impl:
+        for s in args.settings:
+            dt, factor = (float(x) for x in s.split(":"))
+            r = run_setting(world, scenes, case, act, impl, dt, factor, args.threads)
+            rows.append(r)
+            console.log({k: v for k, v in r.items() if k not in ("outcome", "grasped")})
+            if args.json:
+                atomic_write_text(args.json, json.dumps({"rows": rows}, indent=1))
+    ref = rows[0]
+    key = lambda r: list(zip(r["outcome"], r["grasped"]))  # noqa: E731
+    t = Table(title=f"Grasp outcomes vs the step budget, {len(case)} fixed moderate grasps "
+                    f"(reference: {ref['impl']}, timestep {ref['dt']}, factor {ref['factor']})")
+    for c in ("impl", "timestep s", "phase factor", "steps/grasp", "agree with ref",
+              "successes", "infeasible", "grasps/s"):
+        t.add_column(c, justify="right")
+    for r in rows:
+        agree = np.mean([a == b for a, b in zip(key(r), key(ref))])
+        o = np.asarray(r["outcome"])
+        t.add_row(r["impl"], f"{r['dt']:.3f}", f"{r['factor']:.2f}", str(r["steps"]),
+                  f"{agree:.3f}", str(int((o == 0).sum())), str(int((o == 2).sum())),
+                  f"{r['grasps_per_s']:.2f}")
+    console.print(t)
+
+
+if __name__ == "__main__":
+    main()
