@@ -46,9 +46,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from apeg_mjx.config import add_flags, check_range, field, from_flags
+from apeg_mjx.config import add_flags, check_choice, check_range, field, from_flags
 from apeg_mjx.dsac.agent import OBS_KEYS
-from apeg_mjx.env import INFEASIBLE, NO_GRASP, SUCCESS, compact_state, expand_state
+from apeg_mjx.env import (INFEASIBLE, NO_GRASP, SUCCESS, EnvConfig, compact_state,
+                          expand_state)
+from apeg_mjx.physics import IMPLS
 from apeg_mjx.io_utils import atomic_write_bytes, atomic_write_text, enable_jax_cache
 from apeg_mjx.sharding import (DistConfig, agreed, env_sharding, initialize, is_main_process,
                                load_tree, make_mesh, put, replicated, save_tree, to_host,
@@ -93,6 +95,9 @@ class EvalConfig:
                         "'' = untrained initial parameters (for tests)")
     quick: bool = field(False, "small scenes made on the fly, 2 cases, 1 round: minutes on a CPU")
     max_geom_pairs: int = field(64, "MJX broadphase limit (0 = unlimited)")
+    impl: str = field("auto", "physics backend: c (MuJoCo C on host threads), jax (MJX), warp "
+                      "(MJX-Warp), auto (c)", choices=IMPLS)
+    threads: int = field(0, "CPU threads of the c backend (0 = all cores)")
     noise_a: float = field(0.0005, "depth noise std at 0 m, m")
     noise_b: float = field(0.0025, "depth noise std growth, 1/m (std = a + b z^2)")
     record: str = field("", "write a rerun recording (.rrd) of chosen episodes to this file")
@@ -117,6 +122,8 @@ class EvalConfig:
         check_range("EvalConfig.rounds", self.rounds, 0, 100)
         check_range("EvalConfig.record_episodes", self.record_episodes, 0, 64)
         check_range("EvalConfig.max_geom_pairs", self.max_geom_pairs, 0, 4096)
+        check_choice("EvalConfig.impl", self.impl, IMPLS)
+        check_range("EvalConfig.threads", self.threads, 0, 4096)
         check_range("EvalConfig.time_limit", self.time_limit, 0.0, 1e7)
         check_range("EvalConfig.compile_workers", self.compile_workers, 0, 64)
         if self.record and not self.record.endswith(".rrd"):
@@ -376,7 +383,7 @@ class LevelRunner:
         cam = CameraConfig(noise_a=cfg.noise_a, noise_b=cfg.noise_b)
         world = build_world(scenes[0], cam, max_geom_pairs=cfg.max_geom_pairs)
         self.scenes, self.cfg = scenes, cfg
-        self.loop = ClosedLoop.build(world, scenes)
+        self.loop = ClosedLoop.build(world, scenes, EnvConfig(impl=cfg.impl, threads=cfg.threads))
         self.agent = DSAC()
         self.scan = jnp.asarray(scan_views(np.asarray(self.loop.view_pos), self.loop.start_view))
         self.max_attempts = max(len(scenes[0].object_names) // 2, 1)
@@ -570,7 +577,8 @@ def run_level(level: str, scenes, cfg: EvalConfig, runner: LevelRunner, done_rou
             "motion": np.zeros((A, n), np.float32)}
     meta = {"level": level, "rounds": todo, "methods": methods, "cases": len(scenes),
             "seed": cfg.seed, "policy": cfg.policy, "noise": [cfg.noise_a, cfg.noise_b],
-            "max_geom_pairs": cfg.max_geom_pairs, "quick": cfg.quick}
+            "max_geom_pairs": cfg.max_geom_pairs, "quick": cfg.quick,
+            "impl": runner.loop.env.impl}
     first = 0
     if partial is not None and partial.exists():
         # Env states and proposals are the (sharded) tree; the host-side logs and the cycle

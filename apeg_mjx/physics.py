@@ -276,7 +276,7 @@ class CPhysics(Physics):
         hit = np.zeros(n, bool)
         for a in self._alphas():
             qpos[:, self.arm_qadr] = q_from + a * (q_to - q_from)
-            b.forward()
+            b.forward(stage=mujoco.mjtStage.mjSTAGE_POS)  # contacts and their sensors
             hit |= self._collided(sens)
         qpos[:] = q_end
         views["qvel"][:, self.arm_vadr] = 0.0

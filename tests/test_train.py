@@ -32,9 +32,10 @@ def test_short_run_trains_and_writes_its_files(straight):
     for name in (CHECKPOINT, POLICY, METRICS, CURVE, "config.json"):
         assert (out / name).stat().st_size > 0, name
     assert (out / CURVE).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    # The env states are saved as their physics inputs: the file is smaller than the carry.
+    # The env states are saved as their physics inputs (the c backend's state holds nothing
+    # else; an mjx.Data is cut to them, tests/test_robot_env.py): no more than the carry.
     whole = sum(np.asarray(x).nbytes for x in jax.tree_util.tree_leaves(carry))
-    assert (out / CHECKPOINT).stat().st_size < whole
+    assert (out / CHECKPOINT).stat().st_size < 1.01 * whole + 65536
     lines = (out / METRICS).read_text().splitlines()
     assert [json.loads(x)["iteration"] for x in lines] == [1, 2, 3]
     assert int(carry.agent.step) >= 1  # gradient steps ran once the buffer held a batch
