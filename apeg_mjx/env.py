@@ -1,15 +1,17 @@
-"""The batched grasp environment in MJX: reset / step on a flax.struct State, vmapped over envs.
+"""The batched grasp environment: reset / step on a flax.struct State, vmapped over envs.
 
 One env step is one grasp-observe cycle: execute a 6-DoF grasp, then move the camera to the
-chosen view and observe. Style of mujoco_playground / brax: ``reset(rng) -> State`` and
-``step(state, action) -> State`` are pure and jittable for one env; ``BatchedGraspEnv`` vmaps
-them.
+chosen view and observe. Style of mujoco_playground / brax: ``reset(rng) -> State``,
+``reset_to(rng, k)`` (arrangement k of the bank) and ``step(state, action) -> State`` are pure
+and jittable for one env; ``BatchedGraspEnv`` vmaps them; ``mj_model`` is the MuJoCo model and
+``sim_dt`` the physics step (s). The physics runs on the backend ``EnvConfig.impl`` names
+(``apeg_mjx.physics``: MuJoCo C on host threads, or MJX), with the same meaning on each.
 
 Grasp execution (documented simplification): moves between poses far apart (view -> the
 episode's start joints -> pre-grasp with ``via_start``, lift -> next view) are kinematic: the
 arm is placed at the target joints, with the straight joint-space path checked for collisions
 at ``collision_checks`` waypoints. The approach (10 cm
-along the gripper axis), closing, lift (15 cm up) and hold are simulated in MJX: the arm is driven
+along the gripper axis), closing, lift (15 cm up) and hold are simulated: the arm is driven
 kinematically (its joint positions and velocities prescribed every physics step along the
 straight joint path; heavy armature keeps the engine's arm motion equal to the prescribed one,
 see ``assets/ur5e_robotiq``), the gripper by its own actuator and linkage, and the objects by
@@ -40,7 +42,7 @@ from apeg_mjx.assets import ur5e_robotiq as robot
 from apeg_mjx.camera import add_depth_noise
 from apeg_mjx.config import check_choice, check_range, field
 from apeg_mjx.ik import make_jax_ik
-from apeg_mjx.physics import IMPLS, make_physics, robot_geom_masks
+from apeg_mjx.physics import IMPLS, make_physics
 from apeg_mjx.world import World, initial_qpos
 
 SUCCESS, FAILURE, INFEASIBLE, NO_GRASP = 0, 1, 2, 3
@@ -58,6 +60,8 @@ class EnvConfig:
                       "warp (MJX-Warp, needs warp-lang), auto (c; see physics.AUTO_IMPL)",
                       choices=IMPLS)
     threads: int = field(0, "CPU threads of the c backend (0 = all cores)")
+    sim_dt: float = field(0.0, "physics timestep, s; 0 = the backend's (c 0.004, jax 0.002: "
+                          "physics.DEFAULT_SIM_DT)")
     approach_distance: float = field(0.10, "pre-grasp offset along the gripper axis, m")
     lift_height: float = field(0.15, "lift after closing, m")
     lift_success: float = field(0.10, "an object this much above its start is lifted, m")
@@ -78,6 +82,8 @@ class EnvConfig:
     def __post_init__(self):
         check_choice("EnvConfig.impl", self.impl, IMPLS)
         check_range("EnvConfig.threads", self.threads, 0, 4096)
+        if self.sim_dt:
+            check_range("EnvConfig.sim_dt", self.sim_dt, 0.0005, 0.01)
         check_range("EnvConfig.approach_distance", self.approach_distance, 0.0, 0.3)
         check_range("EnvConfig.lift_height", self.lift_height, 0.0, 0.5)
         check_range("EnvConfig.lift_success", self.lift_success, 0.0, self.lift_height)
@@ -132,13 +138,13 @@ class GraspEnv:
         self.world, self.cfg = world, cfg
         m = world.model
         self.physics = make_physics(world, cfg.impl, cfg.collision_checks, cfg.collision_depth,
-                                    cfg.threads)
+                                    cfg.threads, cfg.sim_dt)
         self.impl = self.physics.impl
         self.mj_model = m
         self.bank_qpos = jnp.asarray(bank_qpos, jnp.float32)
         self.bank_targets = jnp.asarray(bank_targets, bool)
         self.ik = make_jax_ik(world.camera, robot.PINCH_SITE)
-        self.sim_dt = self.dt = float(m.opt.timestep)
+        self.sim_dt = self.dt = self.physics.dt
         self.finger_act = self.physics.finger_act
         self.arm_act = jnp.asarray(self.physics.arm_act)
         self.object_qadr = jnp.asarray(world.object_qadr)
@@ -153,7 +159,7 @@ class GraspEnv:
         self.forward = jax.jit(lambda d: _depending_on(forward(d), d.qpos))
         self.observe = jax.jit(self.observe, static_argnames="chunks")
         self.ik = jax.jit(self.ik)
-        self.reset_to = self._reset_to = jax.jit(self._reset_to)
+        self.reset_to = jax.jit(self._reset_to)
         self._kinematic_move = jax.jit(self.physics.kinematic_move, static_argnames="check")
 
     @property
@@ -176,7 +182,7 @@ class GraspEnv:
     def reset(self, rng) -> State:
         rng, pick = jax.random.split(rng)
         k = jax.random.randint(pick, (), 0, self.bank_qpos.shape[0])
-        return self._reset_to(rng, k)
+        return self.reset_to(rng, k)
 
     def _scene_data(self, k):
         """Physics state of arrangement ``k`` of the bank, at rest."""

@@ -477,7 +477,7 @@ class LevelRunner:
 
     def _start(self, rng, ids, cases, nbv, scan):
         keys = episode_keys(rng, ids)
-        st = jax.vmap(self.loop.env._reset_to)(keys, cases)
+        st = jax.vmap(self.loop.env.reset_to)(keys, cases)
         return st, jax.vmap(self._propose)(st, keys, nbv, scan)
 
     def _cycle(self, actor, st, prop, rng, ids, nbv, use_policy, scan):

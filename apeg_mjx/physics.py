@@ -25,6 +25,7 @@ turns non-finite, as MJX's does, and the env resets that one env.
 
 from __future__ import annotations
 
+import copy
 import os
 import threading
 import time
@@ -38,8 +39,12 @@ from flax import struct
 from apeg_mjx.assets import ur5e_robotiq as robot
 
 IMPLS = ("auto", "c", "jax", "warp")
-# What ``impl="auto"`` picks, by JAX's default backend: bench_env.py's grasp-observe cycles.
+# What ``impl="auto"`` picks, by JAX's default backend (experiments/bench_backends.py).
 AUTO_IMPL = {"cpu": "c", "gpu": "c", "cuda": "c", "tpu": "jax"}
+# Each backend's physics timestep (s) when ``EnvConfig.sim_dt`` is 0: the largest whose grasp
+# outcomes agree with the 2 ms reference on at least 95 % of fixed clutter grasps
+# (experiments/grasp_steps.py; MJX keeps the reference until measured the same way).
+DEFAULT_SIM_DT = {"c": 0.004, "jax": 0.002, "warp": 0.002}
 
 
 def resolve_impl(impl: str) -> str:
@@ -93,11 +98,11 @@ C_FIELDS = ("time", "qpos", "qvel", "act", "ctrl", "qacc_warmstart")
 class Physics:
     """What the backends share: the world, the robot's index arrays, the check settings."""
 
-    def __init__(self, world, collision_checks: int, collision_depth: float):
+    def __init__(self, world, collision_checks: int, collision_depth: float, sim_dt: float):
         m = world.model
         self.world, self.model = world, m
         self.collision_checks, self.collision_depth = collision_checks, collision_depth
-        self.dt = float(m.opt.timestep)
+        self.dt = float(sim_dt)
         self.arm_qadr = np.asarray(world.arm_qadr)
         self.arm_vadr = np.asarray(world.arm_vadr)
         self.arm_act = np.asarray([m.actuator(robot.PREFIX + a).id for a in (
@@ -112,14 +117,20 @@ class Physics:
 class MjxPhysics(Physics):
     """MJX (``jax`` or ``warp``) inside jit."""
 
-    def __init__(self, world, collision_checks: int, collision_depth: float, impl: str = "jax"):
+    def __init__(self, world, collision_checks: int, collision_depth: float, sim_dt: float,
+                 impl: str = "jax"):
         from mujoco import mjx
 
         from apeg_mjx.camera import pixel_rays
 
-        super().__init__(world, collision_checks, collision_depth)
+        super().__init__(world, collision_checks, collision_depth, sim_dt)
         self.impl = impl
-        self.mx = world.mx if impl == "jax" else mjx.put_model(world.model, impl=impl)
+        if impl == "jax" and sim_dt == world.model.opt.timestep:
+            self.mx = world.mx
+        else:
+            m = copy.copy(world.model)
+            m.opt.timestep = sim_dt
+            self.mx = mjx.put_model(m, impl=impl)
         self.data0 = mjx.make_data(self.mx)
         self.rays, self.z_per_m = pixel_rays(world.camera)
         self.robot_geom, self.arm_geom, self.table_geom = (
@@ -213,13 +224,15 @@ class CPhysics(Physics):
 
     impl = "c"
 
-    def __init__(self, world, collision_checks: int, collision_depth: float, threads: int = 0):
+    def __init__(self, world, collision_checks: int, collision_depth: float, sim_dt: float,
+                 threads: int = 0):
         from apeg_mjx.camera import pixel_rays
         from apeg_mjx.world import RAY_GEOMGROUP
 
-        super().__init__(world, collision_checks, collision_depth)
+        super().__init__(world, collision_checks, collision_depth, sim_dt)
         self.threads = threads or default_threads()
-        m = self.cmodel = world.c_model
+        m = self.cmodel = copy.copy(world.c_model)
+        m.opt.timestep = sim_dt
         self.data0 = CData(time=jnp.zeros((), jnp.float32),
                            qpos=jnp.asarray(m.qpos0, jnp.float32),
                            qvel=jnp.zeros(m.nv, jnp.float32), act=jnp.zeros(m.na, jnp.float32),
@@ -369,9 +382,11 @@ class CPhysics(Physics):
 
 
 def make_physics(world, impl: str, collision_checks: int, collision_depth: float,
-                 threads: int = 0) -> Physics:
-    """The backend ``impl`` ("auto", "c", "jax", "warp") for ``world``."""
+                 threads: int = 0, sim_dt: float = 0.0) -> Physics:
+    """The backend ``impl`` ("auto", "c", "jax", "warp") for ``world``, stepping ``sim_dt``
+    seconds (0: the backend's ``DEFAULT_SIM_DT``)."""
     impl = resolve_impl(impl)
+    dt = sim_dt or DEFAULT_SIM_DT[impl]
     if impl == "c":
-        return CPhysics(world, collision_checks, collision_depth, threads)
-    return MjxPhysics(world, collision_checks, collision_depth, impl)
+        return CPhysics(world, collision_checks, collision_depth, dt, threads)
+    return MjxPhysics(world, collision_checks, collision_depth, dt, impl)

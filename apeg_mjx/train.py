@@ -232,7 +232,7 @@ class Trainer:
 
         def one(key):
             key, pick = jax.random.split(key)
-            return self.loop.env._reset_to(key, jax.random.randint(pick, (), lo, hi))
+            return self.loop.env.reset_to(key, jax.random.randint(pick, (), lo, hi))
 
         return jax.vmap(one)(keys)
 

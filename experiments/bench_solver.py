@@ -63,7 +63,7 @@ def plan_grasps(scenes, iterations: int, ls_iterations: int, max_geom_pairs: int
 
     @jax.jit
     def plan(keys):
-        state = jax.vmap(loop.env._reset_to)(keys, jnp.arange(n))
+        state = jax.vmap(loop.env.reset_to)(keys, jnp.arange(n))
         prop = jax.vmap(loop.propose)(state, keys)
         best = jnp.argmax(jnp.where(prop.mask, prop.score, -1.0), -1)
         return state, jax.vmap(loop.action)(prop, best)

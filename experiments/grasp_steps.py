@@ -6,7 +6,10 @@ target or, where none is graspable, on its neighbours), each executed alone from
 state. Every setting executes the same grasps from the same states; an outcome agrees with the
 reference when the outcome class (success / failure / infeasible) and the object lifted are the
 same. Settings: the physics timestep, and a factor on every phase's duration (approach, close,
-lift, hold), so ``steps`` = (0.8 s x factor) / timestep; the reference is the package's.
+lift, hold), so ``steps`` = (0.8 s x factor) / timestep; the reference is the package's. A
+third field, JITTER (m), moves every object's start by up to that much: the reference setting
+with a 10 um jitter shows how far clutter outcomes agree with themselves (the floor no cheaper
+setting can beat).
 
     python experiments/grasp_steps.py --impl c                       # the step-budget sweep
     python experiments/grasp_steps.py --impl c jax --settings 0.002:1   # backends agreement
@@ -18,8 +21,6 @@ the reference's (the first backend's package setting), successes, and grasp atte
 from __future__ import annotations
 
 import argparse
-import copy
-import dataclasses
 import json
 import os
 import time
@@ -37,8 +38,8 @@ from apeg_mjx.world import build_world
 
 console = Console(width=int(os.environ.get("COLUMNS", 160)))
 PHASES = ("approach_seconds", "close_seconds", "lift_seconds", "hold_seconds")
-DEFAULT_SETTINGS = ("0.002:1", "0.002:0.75", "0.002:0.5", "0.004:1", "0.004:0.75", "0.004:0.5",
-                    "0.005:0.6", "0.008:1")
+DEFAULT_SETTINGS = ("0.002:1", "0.002:1:1e-5", "0.002:0.75", "0.002:0.5", "0.003:1", "0.004:1",
+                    "0.004:0.9", "0.004:0.75", "0.004:0.5", "0.005:1", "0.005:0.6", "0.008:1")
 
 
 def fixed_grasps(scenes, per_case: int):
@@ -66,19 +67,20 @@ def fixed_grasps(scenes, per_case: int):
     return world, case, act
 
 
-def run_setting(world, scenes, case, act, impl: str, dt: float, factor: float, threads: int):
-    m, cm = copy.copy(world.model), copy.copy(world.c_model)
-    m.opt.timestep = cm.opt.timestep = dt
-    from mujoco import mjx
-
-    w = dataclasses.replace(world, model=m, c_model=cm,
-                            mx=mjx.put_model(m) if impl != "c" else world.mx)
+def run_setting(world, scenes, case, act, impl: str, dt: float, factor: float, threads: int,
+                jitter: float = 0.0):
     base = EnvConfig()
-    cfg = EnvConfig(impl=impl, threads=threads,
+    cfg = EnvConfig(impl=impl, threads=threads, sim_dt=dt,
                     **{p: getattr(base, p) * factor for p in PHASES})
-    loop = ClosedLoop.build(w, scenes, cfg)
+    loop = ClosedLoop.build(world, scenes, cfg)
     env = loop.env
     G = len(case)
+    if jitter:  # every object's start moved by up to +-jitter m in x, y and z
+        shift = np.zeros(env.bank_qpos.shape, np.float32)
+        noise = np.random.default_rng(0).uniform(-jitter, jitter, shift.shape)
+        for a in world.object_qadr:
+            shift[:, a:a + 3] = noise[:, a:a + 3]
+        env.bank_qpos = env.bank_qpos + shift
 
     @jax.jit
     def grasp(keys, act):
@@ -92,7 +94,7 @@ def run_setting(world, scenes, case, act, impl: str, dt: float, factor: float, t
     outcome, grasped = jax.device_get(compiled(keys, act))
     secs = time.perf_counter() - t0
     steps = sum(max(int(round(getattr(cfg, p) / dt)), 1) for p in PHASES)
-    return {"impl": env.impl, "dt": dt, "factor": factor, "steps": steps,
+    return {"impl": env.impl, "dt": dt, "factor": factor, "jitter": jitter, "steps": steps,
             "outcome": outcome.tolist(), "grasped": grasped.tolist(), "seconds": secs,
             "grasps_per_s": G / secs}
 
@@ -101,8 +103,9 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--impl", nargs="+", default=["c"], choices=["c", "jax", "warp"])
     p.add_argument("--settings", nargs="+", default=list(DEFAULT_SETTINGS),
-                   metavar="TIMESTEP:FACTOR", help="physics timestep (s) and phase-time factor")
-    p.add_argument("--per-case", type=int, default=20, help="grasps per moderate case")
+                   metavar="TIMESTEP:FACTOR[:JITTER]",
+                   help="physics timestep (s), phase-time factor, start jitter (m)")
+    p.add_argument("--per-case", type=int, default=40, help="grasps per moderate case (at most)")
     p.add_argument("--threads", type=int, default=0, help="c backend threads (0 = all)")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
@@ -115,8 +118,9 @@ def main(argv=None):
     rows = []
     for impl in args.impl:
         for s in args.settings:
-            dt, factor = (float(x) for x in s.split(":"))
-            r = run_setting(world, scenes, case, act, impl, dt, factor, args.threads)
+            dt, factor, *jit = (float(x) for x in s.split(":"))
+            r = run_setting(world, scenes, case, act, impl, dt, factor, args.threads,
+                            jit[0] if jit else 0.0)
             rows.append(r)
             console.log({k: v for k, v in r.items() if k not in ("outcome", "grasped")})
             if args.json:
@@ -125,13 +129,15 @@ def main(argv=None):
     key = lambda r: list(zip(r["outcome"], r["grasped"]))  # noqa: E731
     t = Table(title=f"Grasp outcomes vs the step budget, {len(case)} fixed moderate grasps "
                     f"(reference: {ref['impl']}, timestep {ref['dt']}, factor {ref['factor']})")
-    for c in ("impl", "timestep s", "phase factor", "steps/grasp", "agree with ref",
+    for c in ("impl", "timestep s", "phase factor", "start jitter m", "steps/grasp",
+              "agree with ref",
               "successes", "infeasible", "grasps/s"):
         t.add_column(c, justify="right")
     for r in rows:
         agree = np.mean([a == b for a, b in zip(key(r), key(ref))])
         o = np.asarray(r["outcome"])
-        t.add_row(r["impl"], f"{r['dt']:.3f}", f"{r['factor']:.2f}", str(r["steps"]),
+        t.add_row(r["impl"], f"{r['dt']:.3f}", f"{r['factor']:.2f}", f"{r['jitter']:g}",
+                  str(r["steps"]),
                   f"{agree:.3f}", str(int((o == 0).sum())), str(int((o == 2).sum())),
                   f"{r['grasps_per_s']:.2f}")
     console.print(t)

@@ -8,7 +8,7 @@ candidate is then checked the way ``GraspEnv.step`` would execute it, without ph
 - ``unreachable``: the env's JAX IK (``ik.make_jax_ik``), seeded from the view's joints, misses
   the pre-grasp, grasp or lift pose;
 - ``transit hit``: the straight joint path from the view to the pre-grasp puts an arm link into
-  the scene or any robot geom into the table (``env.robot_geom_masks``, deeper than
+  the scene or any robot geom into the table (``physics.robot_geom_masks``, deeper than
   ``EnvConfig.collision_depth``, at ``EnvConfig.collision_checks`` waypoints; MuJoCo C
   collision);
 - ``approach hit``: the same test on the straight path from pre-grasp to grasp (the env
@@ -45,7 +45,8 @@ from rich.console import Console
 from rich.table import Table
 
 from apeg_mjx.assets import ur5e_robotiq as robot
-from apeg_mjx.env import EnvConfig, robot_geom_masks
+from apeg_mjx.env import EnvConfig
+from apeg_mjx.physics import robot_geom_masks
 from apeg_mjx import raycast
 from apeg_mjx.camera import render_depth_c
 from apeg_mjx.eval import LEVELS, load_cases, scan_views

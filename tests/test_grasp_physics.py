@@ -33,7 +33,7 @@ def isolated_run(request):
 
     @jax.jit
     def run(keys):
-        state = jax.vmap(loop.env._reset_to)(keys, jnp.arange(n))
+        state = jax.vmap(loop.env.reset_to)(keys, jnp.arange(n))
         prop = jax.vmap(loop.propose)(state, keys)
         best = jnp.argmax(jnp.where(prop.mask, prop.score, -1.0), -1)
         out = jax.vmap(loop.env.step)(state, jax.vmap(loop.action)(prop, best))

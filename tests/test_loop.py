@@ -21,7 +21,7 @@ def test_scan_proposal_is_noisy_and_follows_its_key():
 
     @jax.jit
     def propose(keys):
-        state = loop.env._reset_to(jax.random.PRNGKey(0), 0)
+        state = loop.env.reset_to(jax.random.PRNGKey(0), 0)
         return jax.vmap(lambda k: loop.propose_scan(state, scan, k))(keys)
 
     keys = jax.random.split(jax.random.PRNGKey(1), 2)
