@@ -47,8 +47,7 @@ CHECKPOINT, POLICY, METRICS, CURVE = ("checkpoint.msgpack", "policy.msgpack", "m
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """The training run. Defaults: a small run that shows the loop working (8 envs of 4
-    objects, 8 iterations: 15 min on the 2-core CPU with a cold compilation cache, measured; see
-    the README); a GPU run takes thousands of envs and more objects and iterations."""
+    objects, 8 iterations: minutes on a CPU; see the README); a GPU run takes thousands of envs and more objects and iterations."""
 
     num_envs: int = field(8, "parallel envs (thousands on a GPU)")
     objects: int = field(4, "objects per scene (the paper: 20 moderate, 30 severe)")
