@@ -59,8 +59,8 @@ def compiled(fn, *args):
     return c, time.perf_counter() - t0
 
 
-def time_backend(scenes, impl: str, threads: int, B: int, reps: int, loop=None) -> dict:
-    world = loop.env.world if loop else build_world(scenes[0])
+def time_backend(scenes, impl: str, threads: int, B: int, reps: int) -> dict:
+    world = build_world(scenes[0])
     loop = ClosedLoop.build(world, scenes, EnvConfig(impl=impl, threads=threads))
     env, n = loop.env, len(scenes)
     keys = jax.random.split(jax.random.PRNGKey(0), B)
