@@ -138,7 +138,7 @@ class MjxPhysics(Physics):
         mx = self.mx
         # Nested jits: traced once per argument shapes and reused (a plain call re-traces MJX).
         self.forward = jax.jit(lambda d: mjx.forward(mx, d))
-        self._step = jax.jit(lambda d: mjx.step(mx, d))
+        self.step = jax.jit(lambda d: mjx.step(mx, d))  # one physics step (benchmarks time it)
         self._check = jax.jit(self._check)
 
     def _collides(self, data):
@@ -172,7 +172,7 @@ class MjxPhysics(Physics):
             d = d.replace(qpos=d.qpos.at[self.arm_qadr].set(q_start),
                           qvel=d.qvel.at[self.arm_vadr].set((q_target - q_start) / self.dt),
                           ctrl=d.ctrl.at[self.arm_act].set(q_target).at[self.finger_act].set(g))
-            d = self._step(d)
+            d = self.step(d)
             return (d, hit | self._collides(d)), None
 
         (data, hit), _ = jax.lax.scan(body, (data, jnp.array(False)), (starts, targets, grip))

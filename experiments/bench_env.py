@@ -1,4 +1,5 @@
-"""Throughput of the batched MJX grasp environment against batch size, with MuJoCo C beside it.
+"""Throughput of the batched MJX grasp environment (``impl="jax"``) against batch size, with
+MuJoCo C beside it (the backends compared whole: bench_backends.py).
 
 For 20- and 30-object seed-0 scenes with the robot, per batch size B (envs in one vmap):
 - physics: ``jax.vmap(mjx.step)`` on the world model -> env-steps/s;
@@ -102,7 +103,8 @@ def prepare_world(n_objects: int, batches, grasp_batches, pairs: int, view_q,
     jobs (``{(n_objects, program, B): lower}``) of the programs to time."""
     scene = generate_scene(SceneConfig(objects=n_objects, seed=0))
     world = build_world(scene, max_geom_pairs=pairs)
-    env = GraspEnv(world, *scene_bank(world, [scene]), EnvConfig(render_chunks=env_chunks))
+    env = GraspEnv(world, *scene_bank(world, [scene]), EnvConfig(impl="jax",
+                                                                render_chunks=env_chunks))
     cfg = env.cfg
     steps_per_grasp = sum(int(round(s / env.dt)) for s in (
         cfg.approach_seconds, cfg.close_seconds, cfg.lift_seconds, cfg.hold_seconds))
@@ -110,8 +112,8 @@ def prepare_world(n_objects: int, batches, grasp_batches, pairs: int, view_q,
     # The env's own jitted helpers: traced once for every batch size and program.
     # Donated, though jit passes the step only the inputs it reads (0.1 of 17 GiB at 30 objects x
     # 2048 envs): what keeps memory down is dropping the reset state first (time_world).
-    phys = jax.jit(jax.vmap(env.physics_step), donate_argnums=0)
-    phys_kept = jax.jit(jax.vmap(env.physics_step))  # --memory-reference only
+    phys = jax.jit(jax.vmap(env.physics.step), donate_argnums=0)
+    phys_kept = jax.jit(jax.vmap(env.physics.step))  # --memory-reference only
     obs = jax.jit(jax.vmap(env.observe))
     obs_chunked = {k: jax.jit(jax.vmap(lambda d, k=k: env.observe(d, chunks=k)))
                    for k in render_chunks if k != env_chunks}

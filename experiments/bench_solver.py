@@ -32,7 +32,7 @@ from rich.console import Console
 from rich.table import Table
 
 from apeg_mjx.aot import compile_concurrently
-from apeg_mjx.env import FAILURE, INFEASIBLE, SUCCESS
+from apeg_mjx.env import FAILURE, INFEASIBLE, SUCCESS, EnvConfig
 from apeg_mjx.io_utils import write_benchmark_json
 from apeg_mjx.scene_gen.scene import Scene, isolated_scenes, scene_set
 
@@ -57,7 +57,7 @@ def plan_grasps(scenes, iterations: int, ls_iterations: int, max_geom_pairs: int
 
     world = build_world(scenes[0], max_geom_pairs=max_geom_pairs, solver_iterations=iterations,
                         ls_iterations=ls_iterations)
-    loop = ClosedLoop.build(world, scenes)
+    loop = ClosedLoop.build(world, scenes, EnvConfig(impl="jax"))  # the MJX solver budget
     n = len(scenes)
     keys = jax.random.split(jax.random.PRNGKey(0), n)
 
