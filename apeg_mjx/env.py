@@ -162,10 +162,6 @@ class GraspEnv:
         self.reset_to = jax.jit(self._reset_to)
         self._kinematic_move = jax.jit(self.physics.kinematic_move, static_argnames="check")
 
-    @property
-    def data0(self):
-        return self.physics.data0
-
     # --- observation ------------------------------------------------------------------------
 
     def observe(self, data, rng=None, chunks: int | None = None) -> Observation:

@@ -100,7 +100,7 @@ class Physics:
 
     def __init__(self, world, collision_checks: int, collision_depth: float, sim_dt: float):
         m = world.model
-        self.world, self.model = world, m
+        self.world = world
         self.collision_checks, self.collision_depth = collision_checks, collision_depth
         self.dt = float(sim_dt)
         self.arm_qadr = np.asarray(world.arm_qadr)
@@ -238,7 +238,6 @@ class CPhysics(Physics):
                            qvel=jnp.zeros(m.nv, jnp.float32), act=jnp.zeros(m.na, jnp.float32),
                            ctrl=jnp.zeros(m.nu, jnp.float32),
                            qacc_warmstart=jnp.zeros(m.nv, jnp.float32))
-        self._ndim = {f: np.ndim(getattr(self.data0, f)) for f in C_FIELDS}
         rays, self.z_per_m = pixel_rays(world.camera)
         self.rays = np.asarray(rays, np.float64)
         self.geomgroup = np.asarray(RAY_GEOMGROUP, np.uint8)
