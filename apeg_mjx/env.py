@@ -18,7 +18,8 @@ see ``assets/ur5e_robotiq``), the gripper by its own actuator and linkage, and t
 contact physics, which decide the outcome. Outcomes:
 
 - ``SUCCESS``: an object rose at least ``lift_success`` (10 cm) above where it lay and is still
-  up after the hold; it then leaves the scene (parked far away on the table plane);
+  up after the hold, with both pads touching the scene (it is pinched, not riding on the
+  fingers); it then leaves the scene (parked far away on the table plane);
 - ``FAILURE``: nothing was lifted;
 - ``INFEASIBLE``: an IK failure, or during the motion an arm link (not the fingers) touched
   anything, or any robot geom touched the table. (The paper checks the final pose only.)
@@ -49,6 +50,7 @@ SUCCESS, FAILURE, INFEASIBLE, NO_GRASP = 0, 1, 2, 3
 OUTCOME_NAMES = ("success", "failure", "infeasible", "no_grasp")
 GRIPPER_OPEN, GRIPPER_CLOSED = 0.0, 255.0  # 2F-85 actuator control range
 
+GRASP_PHASES = ("approach", "close", "lift", "hold")  # simulated, in this order
 PARK_XY = (5.0, 5.0)  # m: removed objects rest on the table plane far from everything
 
 
@@ -209,20 +211,31 @@ class GraspEnv:
 
         Phase k moves linearly from waypoint k to k+1 with the gripper control given; every
         physics step starts at the path's point and moves at the velocity reaching the next
-        one (the engine integrates the same motion: ARM_ARMATURE). Returns the data and whether
-        the robot hit the scene (arm links, or the table) on the way. ``active`` false: the
-        result will be discarded (the C backend then skips the simulation).
+        one (the engine integrates the same motion: ARM_ARMATURE). Returns the data, whether
+        the robot hit the scene (arm links, or the table) on the way, and whether both pads
+        touch the scene at the end (``held``). ``active`` false: the result will be discarded
+        (the C backend then skips the simulation).
         """
-        counts = [max(int(round(sec / self.dt)), 1) for sec, _ in phases]
+        counts = [self.steps_of(sec) for sec, _ in phases]
         seg = np.concatenate([np.full(c, k) for k, c in enumerate(counts)])
         alpha = np.concatenate([(np.arange(c) + 1) / c for c in counts])
         grip = jnp.concatenate([jnp.full(c, g, jnp.float32) for c, (_, g) in zip(counts, phases)])
         targets = waypoints[seg] + alpha[:, None] * (waypoints[seg + 1] - waypoints[seg])
         starts = jnp.concatenate([waypoints[:1], targets[:-1]])
-        data, hit = self.physics.simulate(data, starts, targets, grip, active)
+        data, hit, held = self.physics.simulate(data, starts, targets, grip, active)
         data = data.replace(qpos=data.qpos.at[self.arm_qadr].set(waypoints[-1]),
                             qvel=data.qvel.at[self.arm_vadr].set(0.0))
-        return data, hit
+        return data, hit, held
+
+    def steps_of(self, seconds: float) -> int:
+        """Physics steps of a simulated phase lasting ``seconds`` (at least one)."""
+        return max(int(round(seconds / self.dt)), 1)
+
+    def grasp_phase_steps(self) -> dict[str, int]:
+        """Physics steps of each simulated grasp phase, in order (approach, close, lift, hold):
+        where a trace of the grasp's simulation (``CPhysics.qpos_trace``) changes phase."""
+        c = self.cfg
+        return {name: self.steps_of(getattr(c, f"{name}_seconds")) for name in GRASP_PHASES}
 
     def motion_time(self, *qs) -> jax.Array:
         """Seconds to move through joint waypoints at the UR5e speed limits."""
@@ -262,7 +275,7 @@ class GraspEnv:
         opening = GRIPPER_OPEN
         d = d.replace(ctrl=d.ctrl.at[self.finger_act].set(opening))
         execute = jnp.asarray(action.execute, bool)
-        d, hit_sim = self._simulate(
+        d, hit_sim, held = self._simulate(
             d, jnp.stack([q_pre, q_grasp, q_grasp, q_lift, q_lift]),
             [(cfg.approach_seconds, opening), (cfg.close_seconds, GRIPPER_CLOSED),
              (cfg.lift_seconds, GRIPPER_CLOSED), (cfg.hold_seconds, GRIPPER_CLOSED)],
@@ -270,7 +283,9 @@ class GraspEnv:
         rise = d.qpos[self.object_qadr + 2] - z0
         rise = jnp.where(state.info["removed"], -jnp.inf, rise)
         grasped = jnp.argmax(rise)
-        lifted = rise[grasped] >= cfg.lift_success
+        # Lifted: risen and, after the hold, still between the pads (one riding on the fingers
+        # or sliding down between them while the pads touch nothing is not held).
+        lifted = (rise[grasped] >= cfg.lift_success) & held
         collided = hit_move | hit_sim
         feasible = reachable & ~collided & execute
         outcome = jnp.where(~execute, NO_GRASP, jnp.where(

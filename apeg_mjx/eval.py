@@ -562,8 +562,9 @@ def run_level(level: str, scenes, cfg: EvalConfig, runner: LevelRunner, done_rou
         np.asarray([METHODS[methods[m]][2] for m in meth]),
         np.asarray(cases, np.int32), ids), runner.batch_sharding)
     scan_motion = _scan_motion(runner)
-    # Recorded: the first cases of every method in the first round run.
-    rec_meth = np.where(rounds == todo[0], meth, -1)
+    # The recorder's method of each env (-1: a padding copy); a Recorder draws the first
+    # cases of every method, which are those of the first round run.
+    rec_meth = meth.copy()
     rec_meth[n_real:] = -1
     rng = jax.random.PRNGKey(cfg.seed)
     runner.compile(rng, ids_in, cases_in, nbv, use_policy, scan, cfg.compile_workers,

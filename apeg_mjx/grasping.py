@@ -11,14 +11,18 @@ the paper's g = (x, y, z, theta, gamma, beta, w) as (pos, rot, width).
    rotations of the closing axis about the approach give the candidates; the pinch point sits
    ``grasp_depth`` below the seed along the approach (less where the fingertips would come
    within ``min_pinch_height`` of the table).
-4. Width: the extent along the closing axis of the region's points between the fingers (the
-   finger slab), plus a margin; wider than the 85 mm stroke is invalid.
-5. Collision: no observed point (of the whole scene) may lie inside either finger or the palm
-   (boxes of the 2F-85's size around the open fingers); colliding candidates are invalid.
+4. Width: the extent along the closing axis of the region's points between the pads (the pad
+   slab: the pads' width across, their length along the approach), plus a margin; wider than
+   the 85 mm stroke is invalid.
+5. Collision: the fingers open fully for every approach, so no observed point (of the whole
+   scene) may lie inside either finger at the full stroke or the palm (boxes of the 2F-85's
+   size), and no other object's point (nor the table's) inside the closing region the pads
+   sweep between them: the pads would close on it instead. Such candidates are invalid.
 6. Confidence in [0, 1]: antipodal quality (each jaw meets a flat face spread over the pad's
-   width, not a corner; the seed normal across the closing axis), centrality (the fingers' centre near the region's centroid: no corner cuts),
-   approach (cos^4 of the tilt from vertical: top-down grasps are the reliable ones) and clearance
-   (room around the fingers), weighted 0.3 / 0.3 / 0.25 / 0.15.
+   width, not a corner; the seed normal across the closing axis), centrality (the fingers'
+   centre near the region's centroid: no corner cuts), approach (cos^4 of the tilt from
+   vertical: top-down grasps are the reliable ones) and clearance (room around the fingers),
+   weighted 0.3 / 0.3 / 0.25 / 0.15.
 
 An empty or tiny region (fewer than ``min_points`` points) yields no valid candidate: all-false
 mask, finite arrays, never an error.
@@ -38,6 +42,9 @@ FINGER_WIDTH = 0.022  # m, pad extent along the gripper x axis
 FINGER_THICKNESS = 0.008  # m, along the closing axis
 FINGER_LENGTH = 0.045  # m, along the approach, from the pinch point up
 PALM_HALF = (0.045, 0.06, 0.03)  # m, palm box half sizes (x, y, z) above the fingers
+# m, the pads' extent along the approach axis from the pinch point (+ = deeper): the model's
+# pad boxes span -0.033 to +0.004 (assets/ur5e_robotiq, the pinch site between the pad tips).
+PAD_Z = (-0.033, 0.004)
 W_ANTIPODAL, W_CENTRAL, W_APPROACH, W_CLEARANCE = 0.3, 0.3, 0.25, 0.15  # confidence weights
 
 
@@ -110,15 +117,16 @@ def _in_box(local, centre, half):
     return jnp.all(jnp.abs(local - centre) <= half, axis=-1)
 
 
-def generate_grasps(region_pts, region_mask, scene_pts, scene_mask, cam_pos,
-                    cfg: GraspConfig = GraspConfig()):
-    """Candidates of one region: pos (K, 3), rot (K, 3, 3), width (K,), score (K,), mask (K,)."""
+def generate_grasps(points, region_mask, valid, cam_pos, cfg: GraspConfig = GraspConfig()):
+    """Candidates of one region of an observed cloud ``points`` (P, 3) with ``valid`` (P,)
+    points, the region ``region_mask`` (P,): pos (K, 3), rot (K, 3, 3), width (K,), score (K,),
+    mask (K,)."""
     enough = jnp.sum(region_mask) >= cfg.min_points
-    seeds = farthest_point_sampling(region_pts, region_mask, cfg.num_seeds)
-    normals = estimate_normals(region_pts, region_mask, seeds, cam_pos, cfg.k)
+    seeds = farthest_point_sampling(points, region_mask, cfg.num_seeds)
+    normals = estimate_normals(points, region_mask, seeds, cam_pos, cfg.k)
     down = jnp.broadcast_to(jnp.array([0.0, 0.0, -1.0]), normals.shape)
     approaches = jnp.concatenate([-normals, down])  # (2S, 3)
-    seed_pts = jnp.concatenate([region_pts[seeds], region_pts[seeds]])
+    seed_pts = jnp.concatenate([points[seeds], points[seeds]])
     seed_n = jnp.concatenate([normals, normals])
     yaws = jnp.arange(cfg.num_yaw) * (jnp.pi / cfg.num_yaw)
     rot = jax.vmap(lambda a: jax.vmap(lambda y: _frames(a, y))(yaws))(approaches)
@@ -135,9 +143,9 @@ def generate_grasps(region_pts, region_mask, scene_pts, scene_mask, cam_pos,
     pos = base + depth[:, None] * rot[:, :, 2]
 
     def evaluate(p, R, n_seed):
-        local_region = (region_pts - p) @ R  # region points in the grasp frame
+        local_region = (points - p) @ R  # region points in the grasp frame
         between = region_mask & (jnp.abs(local_region[:, 0]) <= FINGER_WIDTH / 2) & \
-            (local_region[:, 2] >= -FINGER_LENGTH) & (local_region[:, 2] <= FINGER_LENGTH / 2)
+            (local_region[:, 2] >= PAD_Z[0]) & (local_region[:, 2] <= PAD_Z[1])
         y = local_region[:, 1]
         lo = jnp.min(jnp.where(between, y, jnp.inf))
         hi = jnp.max(jnp.where(between, y, -jnp.inf))
@@ -145,8 +153,8 @@ def generate_grasps(region_pts, region_mask, scene_pts, scene_mask, cam_pos,
         width = jnp.where(has, hi - lo + cfg.width_margin, jnp.inf)
         centre_shift = jnp.where(has, 0.5 * (hi + lo), 0.0)
         p = p + centre_shift * R[:, 1]  # centre the fingers on the object
-        local = (scene_pts - p) @ R
-        half_open = jnp.minimum(width, FINGER_STROKE) / 2
+        local = (points - p) @ R
+        half_open = FINGER_STROKE / 2
         finger_half = jnp.array([FINGER_WIDTH / 2, FINGER_THICKNESS / 2, FINGER_LENGTH / 2])
         hits = (_in_box(local, jnp.array([0.0, half_open + FINGER_THICKNESS / 2,
                                           -FINGER_LENGTH / 2 + 0.01]), finger_half)
@@ -154,7 +162,9 @@ def generate_grasps(region_pts, region_mask, scene_pts, scene_mask, cam_pos,
                                             -FINGER_LENGTH / 2 + 0.01]), finger_half)
                 | _in_box(local, jnp.array([0.0, 0.0, -FINGER_LENGTH - PALM_HALF[2]]),
                           jnp.array(PALM_HALF)))
-        collides = jnp.any(hits & scene_mask)
+        closing = _in_box(local, jnp.array([0.0, 0.0, 0.5 * (PAD_Z[0] + PAD_Z[1])]),
+                          jnp.array([FINGER_WIDTH / 2, half_open, 0.5 * (PAD_Z[1] - PAD_Z[0])]))
+        collides = jnp.any((hits & valid) | (closing & others))
         # Antipodal: each jaw should meet a flat face across the whole pad, not a corner: the
         # points within 5 mm of each jaw's contact should spread over the pad's width.
         x_loc = local_region[:, 0]
@@ -170,7 +180,7 @@ def generate_grasps(region_pts, region_mask, scene_pts, scene_mask, cam_pos,
         antipodal = jnp.where(has, contact, 0.0) * \
             (0.5 + 0.5 * (1.0 - jnp.abs(jnp.dot(n_seed, R[:, 1]))))
         approach = jnp.clip(-R[2, 2], 0.0, 1.0) ** 4  # 1 top-down, 0.45 at 35 deg tilt
-        margin = jnp.min(jnp.where(scene_mask, jnp.linalg.norm(local - jnp.array(
+        margin = jnp.min(jnp.where(valid, jnp.linalg.norm(local - jnp.array(
             [0.0, 0.0, -FINGER_LENGTH]), axis=-1), jnp.inf))
         clearance = jnp.clip(margin / 0.05, 0.0, 1.0)
         off = p - centroid
@@ -181,8 +191,9 @@ def generate_grasps(region_pts, region_mask, scene_pts, scene_mask, cam_pos,
         ok = has & (width <= FINGER_STROKE) & ~collides
         return p, jnp.minimum(width, FINGER_STROKE), jnp.where(ok, score, 0.0), ok
 
-    centroid = jnp.sum(jnp.where(region_mask[:, None], region_pts, 0.0), 0) / jnp.maximum(
+    centroid = jnp.sum(jnp.where(region_mask[:, None], points, 0.0), 0) / jnp.maximum(
         jnp.sum(region_mask), 1)
+    others = valid & ~region_mask  # other objects' and the table's points
     pos, width, score, ok = jax.vmap(evaluate)(pos, rot, n_at)
     ok = ok & enough
     score = jnp.where(ok, score, 0.0)
@@ -200,7 +211,7 @@ def best_region(points, valid, region_masks, region_tiers, cam_pos,
     The regions are generated one after another (``lax.map``), so trying R of them costs R
     times the time of one but not R times the memory.
     """
-    out = jax.lax.map(lambda m: generate_grasps(points, m, points, valid, cam_pos, cfg),
+    out = jax.lax.map(lambda m: generate_grasps(points, m, valid, cam_pos, cfg),
                       region_masks)
     score, mask = out[3], out[4]
     best = jnp.max(jnp.where(mask, score, -1.0), axis=-1)  # confidence is in [0, 1]

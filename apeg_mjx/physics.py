@@ -8,9 +8,10 @@ envs), with the same meaning:
   straight joint path hit the scene at ``collision_checks`` waypoints (``check``);
 - ``simulate(d, starts, targets, grip, active)``: the kinematically driven arm (per physics
   step its joints start at ``starts[t]`` and move at the velocity that reaches ``targets[t]``),
-  the gripper control ``grip[t]`` and contact physics for every object; returns the state and
+  the gripper control ``grip[t]`` and contact physics for every object; returns the state,
   whether the robot hit the scene (an arm link touching anything, or any robot geom touching
-  the table, deeper than ``collision_depth``) on any step;
+  the table, deeper than ``collision_depth``) on any step, and whether at the last step both
+  pads touch a scene geom (``held``: what is lifted is pinched, not riding on the gripper);
 - ``render(d)``: the wrist camera's depth (z-depth, m, 0 = no return) and segmentation (object
   index, -1 = table or none), camera position and camera-to-world rotation.
 
@@ -18,7 +19,8 @@ envs), with the same meaning:
 simulations, float64) behind ``jax.pure_callback``: the jitted programs stay whole, and only
 the compact state (qpos, qvel, act, ctrl, warm start, time: float32) and the images cross
 between device and host. The collision check reads contact sensors added to the C model (one
-per arm link, one robot-table), which MuJoCo evaluates in the same step as MJX's contact list.
+per arm link, one robot-table, one per pad), which MuJoCo evaluates in the same step as MJX's
+contact list.
 MuJoCo's automatic reset on a diverged state is disabled, so a diverged simulation's state
 turns non-finite, as MJX's does, and the env resets that one env.
 """
@@ -80,6 +82,15 @@ def robot_geom_masks(m) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return robot_geom, robot_geom & (m.geom_bodyid < gripper_first), m.geom_bodyid == 0
 
 
+PAD_BODIES = tuple(robot.GRIPPER + f"{side}_pad" for side in ("left", "right"))
+HOLD_DISTANCE = 0.001  # m: a pad within this of a scene geom touches it (held)
+
+
+def pad_geom_masks(m) -> np.ndarray:
+    """Bool (2, ngeom): the left and the right pad's geoms."""
+    return np.stack([m.geom_bodyid == m.body(b).id for b in PAD_BODIES])
+
+
 @struct.dataclass
 class CData:
     """One simulation's integration state for the C backend (float32 in JAX, float64 in C)."""
@@ -135,6 +146,7 @@ class MjxPhysics(Physics):
         self.rays, self.z_per_m = pixel_rays(world.camera)
         self.robot_geom, self.arm_geom, self.table_geom = (
             jnp.asarray(g) for g in robot_geom_masks(world.model))
+        self.pad_geom = jnp.asarray(pad_geom_masks(world.model))
         mx = self.mx
         # Nested jits: traced once per argument shapes and reused (a plain call re-traces MJX).
         self.forward = jax.jit(lambda d: mjx.forward(mx, d))
@@ -148,6 +160,14 @@ class MjxPhysics(Physics):
         robot_scene = self.robot_geom[g1] ^ self.robot_geom[g2]
         bad = self.arm_geom[g1] | self.arm_geom[g2] | self.table_geom[g1] | self.table_geom[g2]
         return jnp.any(deep & robot_scene & bad)
+
+    def _held(self, data):
+        c = data._impl.contact
+        g1, g2 = c.geom[:, 0], c.geom[:, 1]
+        near = c.dist < HOLD_DISTANCE
+        pads = (self.pad_geom[:, g1] & ~self.robot_geom[g2]) | (
+            self.pad_geom[:, g2] & ~self.robot_geom[g1])  # (2, ncon)
+        return jnp.all(jnp.any(pads & near, axis=1))
 
     def _check(self, data, q):
         from mujoco import mjx
@@ -176,7 +196,7 @@ class MjxPhysics(Physics):
             return (d, hit | self._collides(d)), None
 
         (data, hit), _ = jax.lax.scan(body, (data, jnp.array(False)), (starts, targets, grip))
-        return data, hit
+        return data, hit, self._held(data)
 
     def render(self, data, chunks: int = 1):
         from mujoco import mjx
@@ -196,7 +216,8 @@ class MjxPhysics(Physics):
 def add_collision_sensors(spec: mujoco.MjSpec, model: mujoco.MjModel) -> None:
     """Turns ``spec`` (compiled as ``model``) into the world for MuJoCo C: contact sensors for
     the collision check (``found`` and ``dist`` of the deepest contact: one per arm link, then
-    robot vs table) and no automatic reset of a diverged state. Bodies, geoms and the state
+    robot vs table), then one per pad (its nearest contact with anything: ``held``), and no
+    automatic reset of a diverged state. Bodies, geoms and the state
     layout stay ``model``'s; robot geoms never touch each other (contype 2, conaffinity 1), so
     every contact of an arm link is one with the scene."""
     m = model
@@ -211,6 +232,10 @@ def add_collision_sensors(spec: mujoco.MjSpec, model: mujoco.MjModel) -> None:
                     objtype=mujoco.mjtObj.mjOBJ_XBODY, objname=robot.PREFIX + "base",
                     reftype=mujoco.mjtObj.mjOBJ_BODY, refname="world",
                     intprm=[found_dist, 1, 1])
+    for pad in PAD_BODIES:
+        spec.add_sensor(name=f"held_{pad.split('/')[-1]}", type=mujoco.mjtSensor.mjSENS_CONTACT,
+                        objtype=mujoco.mjtObj.mjOBJ_BODY, objname=pad,
+                        intprm=[found_dist, 1, 1])
     spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
 
 
@@ -244,6 +269,9 @@ class CPhysics(Physics):
         self._batches: dict[int, object] = {}
         self._lock = threading.Lock()
         self.host_seconds = 0.0  # spent in MuJoCo C calls (and their copies), for benchmarks
+        # Diagnostics (experiments/grasp_failures.py): a list here makes every simulate call
+        # append (batch size, active sim ids (A,), qpos after each step (A, steps, nq) float64).
+        self.qpos_trace: list | None = None
         self.forward = lambda d: d  # derived quantities are computed in C where needed
 
     # --- host side ---------------------------------------------------------------------------
@@ -275,8 +303,12 @@ class CPhysics(Physics):
                      for f in C_FIELDS)
 
     def _collided(self, sensordata: np.ndarray) -> np.ndarray:
-        found, dist = sensordata[:, 0::2], sensordata[:, 1::2]
+        found, dist = sensordata[:, 0:-4:2], sensordata[:, 1:-4:2]  # the last 2: the pads
         return np.any((found > 0) & (dist < -self.collision_depth), axis=1)
+
+    def _held(self, sensordata: np.ndarray) -> np.ndarray:
+        found, dist = sensordata[:, -4::2], sensordata[:, -3::2]
+        return np.all((found > 0) & (dist < HOLD_DISTANCE), axis=1)
 
     def _host_move(self, *args):
         fields, (q_from, q_to) = dict(zip(C_FIELDS, args[:6])), args[6:]
@@ -303,11 +335,12 @@ class CPhysics(Physics):
         starts, targets = starts.reshape(n, steps, 6), targets.reshape(n, steps, 6)
         grip = grip.reshape(n, steps)
         ids = np.flatnonzero(active.reshape(n))
-        hit = np.zeros(n, bool)
+        hit, held = np.zeros(n, bool), np.zeros(n, bool)
         if len(ids):
             qpos, qvel, ctrl = views["qpos"], views["qvel"], views["ctrl"]
             qa, va = np.ix_(ids, self.arm_qadr), np.ix_(ids, self.arm_vadr)
             ca = np.ix_(ids, self.arm_act)
+            trace = None if self.qpos_trace is None else np.empty((len(ids), steps, qpos.shape[1]))
             for t in range(steps):
                 qpos[qa] = starts[ids, t]
                 qvel[va] = (targets[ids, t] - starts[ids, t]) / self.dt
@@ -315,7 +348,12 @@ class CPhysics(Physics):
                 ctrl[ids, self.finger_act] = grip[ids, t]
                 b.step(ids)
                 hit[ids] |= self._collided(sens[ids])
-        return self._save(views, lead) + (hit.reshape(lead),)
+                if trace is not None:
+                    trace[:, t] = qpos[ids]
+            held[ids] = self._held(sens[ids])  # at the last step
+            if trace is not None:
+                self.qpos_trace.append((n, ids, trace))
+        return self._save(views, lead) + (hit.reshape(lead), held.reshape(lead))
 
     def _host_render(self, *args):
         fields = dict(zip(C_FIELDS, args))
@@ -367,11 +405,11 @@ class CPhysics(Physics):
 
     def simulate(self, data, starts, targets, grip, active=None):
         active = jnp.array(True) if active is None else jnp.asarray(active, bool)
-        out = self._state_spec() + (jax.ShapeDtypeStruct((), jnp.bool_),)
+        out = self._state_spec() + (jax.ShapeDtypeStruct((), jnp.bool_),) * 2
         res = self._call(self._host_simulate, out, *self._args(data),
                          jnp.asarray(starts, jnp.float32), jnp.asarray(targets, jnp.float32),
                          jnp.asarray(grip, jnp.float32), active)
-        return CData(*res[:6]), res[6]
+        return CData(*res[:6]), res[6], res[7]
 
     def render(self, data, chunks: int = 1):
         r = self.world.camera.resolution

@@ -60,19 +60,20 @@ class World:
 def build_world(scene: Scene, camera: robot.CameraConfig = robot.CameraConfig(),
                 catalog: Catalog | None = None, max_geom_pairs: int = 0,
                 solver_iterations: int = SOLVER_ITERATIONS,
-                ls_iterations: int = LS_ITERATIONS) -> World:
+                ls_iterations: int = LS_ITERATIONS,
+                gripper: robot.GripperConfig = robot.GripperConfig()) -> World:
     """Scene + robot as MjModel and mjx.Model (collision primitives only, no visual meshes).
 
     ``max_geom_pairs`` > 0 adds MJX's custom numeric of that name (the broadphase keeps the
     closest pairs per collision group): the main lever on MJX step time in clutter.
     ``solver_iterations`` / ``ls_iterations``: the constraint solver's budget per physics step
-    (see SOLVER_ITERATIONS).
+    (see SOLVER_ITERATIONS). ``gripper``: the 2F-85's contact and drive settings.
     """
     from mujoco import mjx
 
     catalog = catalog or builtin_catalog()
     spec = build_spec(scene, catalog, visual_meshes=False)
-    robot.attach_robot(spec, camera)
+    robot.attach_robot(spec, camera, gripper)
     if max_geom_pairs:
         spec.add_numeric(name="max_geom_pairs", data=[float(max_geom_pairs)])
     if solver_iterations < 1 or ls_iterations < 1:

@@ -57,7 +57,7 @@ def propose_cloud(pts, valid, seg_flat, scores, cam_pos, num_objects: int, radiu
     """``propose`` on world points (P, 3) with their object ids (P,); ``cam_pos`` (3,) or
     (P, 3) per point (``grasping.estimate_normals``)."""
     objects, masks, tiers = grasp_regions(pts, valid, seg_flat, scores, num_objects, radius)
-    alone = generate_grasps(pts, masks[0], pts, valid, cam_pos, grasp)[4]
+    alone = generate_grasps(pts, masks[0], valid, cam_pos, grasp)[4]
     pick, pos, rot, _, score, mask = best_region(pts, valid, masks, tiers, cam_pos, grasp)
     return objects, masks, tiers, alone, pick, pos, rot, score, mask
 

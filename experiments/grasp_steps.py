@@ -31,19 +31,20 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from apeg_mjx.env import EnvConfig, GraspAction
+from apeg_mjx.env import GRASP_PHASES, EnvConfig, GraspAction
 from apeg_mjx.io_utils import atomic_write_text
 from apeg_mjx.loop import ClosedLoop
 from apeg_mjx.world import build_world
 
 console = Console(width=int(os.environ.get("COLUMNS", 160)))
-PHASES = ("approach_seconds", "close_seconds", "lift_seconds", "hold_seconds")
+PHASES = tuple(f"{name}_seconds" for name in GRASP_PHASES)
 DEFAULT_SETTINGS = ("0.002:1", "0.002:1:1e-5", "0.002:0.75", "0.002:0.5", "0.003:1", "0.004:1",
                     "0.004:0.9", "0.004:0.75", "0.004:0.5", "0.005:1", "0.005:0.6", "0.008:1")
 
 
 def fixed_grasps(scenes, per_case: int):
-    """(start state (G,), actions (G,), case of each) for the top ``per_case`` candidates."""
+    """(world, case of each grasp (G,), actions (G,), aimed-at object of each (G,)) for the
+    top ``per_case`` candidates of each case at its start view."""
     world = build_world(scenes[0])
     loop = ClosedLoop.build(world, scenes, EnvConfig(impl="c"))
     n = len(scenes)
@@ -64,7 +65,7 @@ def fixed_grasps(scenes, per_case: int):
     view_q = np.asarray(loop.view_q)[np.asarray(prop.view)[case]]
     act = GraspAction(pos=prop.pos[case, k], rot=prop.rot[case, k], width=prop.width[case, k],
                       view_q=view_q, execute=np.ones(len(rows), bool))
-    return world, case, act
+    return world, case, act, np.asarray(prop.target)[case]
 
 
 def run_setting(world, scenes, case, act, impl: str, dt: float, factor: float, threads: int,
@@ -93,7 +94,7 @@ def run_setting(world, scenes, case, act, impl: str, dt: float, factor: float, t
     t0 = time.perf_counter()
     outcome, grasped = jax.device_get(compiled(keys, act))
     secs = time.perf_counter() - t0
-    steps = sum(max(int(round(getattr(cfg, p) / dt)), 1) for p in PHASES)
+    steps = sum(env.grasp_phase_steps().values())
     return {"impl": env.impl, "dt": dt, "factor": factor, "jitter": jitter, "steps": steps,
             "outcome": outcome.tolist(), "grasped": grasped.tolist(), "seconds": secs,
             "grasps_per_s": G / secs}
@@ -112,7 +113,7 @@ def main(argv=None):
     from apeg_mjx.eval import load_cases
 
     scenes = load_cases("experiments/cases/moderate")
-    world, case, act = fixed_grasps(scenes, args.per_case)
+    world, case, act, _ = fixed_grasps(scenes, args.per_case)
     console.print(f"{len(case)} fixed grasps on {len(scenes)} moderate cases; jax "
                   f"{jax.__version__} {jax.devices()}")
     rows = []

@@ -8,7 +8,7 @@ from apeg_mjx import grasping
 from apeg_mjx.assets.ur5e_robotiq import FINGER_STROKE
 from test_raycast import _observe
 
-GEN = jax.jit(lambda r, rm, s, sm, c: grasping.generate_grasps(r, rm, s, sm, c))
+GEN = jax.jit(lambda p, rm, v, c: grasping.generate_grasps(p, rm, v, c))
 
 
 def _box_scene(half=(0.02, 0.03, 0.025)):
@@ -21,7 +21,7 @@ def _box_scene(half=(0.02, 0.03, 0.025)):
 def _independent_collision(pos, R, width, scene):
     """numpy: does any scene point fall inside a finger or the palm of the open gripper?"""
     local = (scene - pos) @ R
-    h = min(width, FINGER_STROKE) / 2
+    h = FINGER_STROKE / 2  # the fingers open fully for every approach
     fz = (-grasping.FINGER_LENGTH + 0.01, 0.01)
     inside = False
     for sign in (1, -1):
@@ -38,8 +38,8 @@ def _independent_collision(pos, R, width, scene):
 def test_box_candidates_respect_stroke_and_observed_cloud():
     pts, ok, on_box, eye = _box_scene()
     pos, rot, width, score, mask = (np.asarray(x) for x in GEN(
-        jnp.asarray(pts, jnp.float32), jnp.asarray(on_box), jnp.asarray(pts, jnp.float32),
-        jnp.asarray(ok), jnp.asarray(eye, jnp.float32)))
+        jnp.asarray(pts, jnp.float32), jnp.asarray(on_box), jnp.asarray(ok),
+        jnp.asarray(eye, jnp.float32)))
     assert mask.sum() >= 4
     assert np.all(width[mask] <= FINGER_STROKE + 1e-6)
     for k in np.nonzero(mask)[0]:
@@ -55,8 +55,8 @@ def test_box_candidates_respect_stroke_and_observed_cloud():
 def test_empty_and_tiny_regions_give_no_candidates():
     pts, ok, on_box, eye = _box_scene()
     for region in (np.zeros(len(pts), bool), on_box & (np.cumsum(on_box) <= 5)):
-        out = GEN(jnp.asarray(pts, jnp.float32), jnp.asarray(region),
-                  jnp.asarray(pts, jnp.float32), jnp.asarray(ok), jnp.asarray(eye, jnp.float32))
+        out = GEN(jnp.asarray(pts, jnp.float32), jnp.asarray(region), jnp.asarray(ok),
+                  jnp.asarray(eye, jnp.float32))
         pos, rot, width, score, mask = (np.asarray(x) for x in out)
         assert not mask.any() and np.all(score == 0)
         for x in (pos, rot, width, score):
@@ -105,7 +105,7 @@ def test_a_boxed_in_target_falls_back_to_clearing_a_neighbour():
     assert objects[0] == 0 and objects[1] == -1  # one target; nothing else matches
     assert objects[2] in (1, 2)  # the most visible wall, not the far box
     assert not np.asarray(masks)[1].any()
-    alone = GEN(P, masks[0], P, V, jnp.asarray(eye, jnp.float32))[4]
+    alone = GEN(P, masks[0], V, jnp.asarray(eye, jnp.float32))[4]
     assert not np.asarray(alone).any()  # walled in: the target has no grasp of its own
     pick, pos, rot, width, score, mask = jax.jit(grasping.best_region)(
         P, V, masks, tiers, jnp.asarray(eye, jnp.float32))
@@ -133,7 +133,36 @@ def test_equally_relevant_targets_rank_by_visibility_then_grasp_confidence():
                                           0.08)
     assert list(np.asarray(objects)[:2]) == [1, 0]  # the bigger, more visible one first
     pick, *_ = grasping.best_region(P, V, masks, tiers, jnp.asarray(eye, jnp.float32))
-    gens = [GEN(P, masks[i], P, V, jnp.asarray(eye, jnp.float32)) for i in range(2)]
+    gens = [GEN(P, masks[i], V, jnp.asarray(eye, jnp.float32)) for i in range(2)]
     best = [float(np.max(np.where(np.asarray(g[4]), np.asarray(g[3]), -1))) for g in gens]
     assert best[1] > best[0] + 0.1  # the cube's grasps beat the wide box's edge grasps
     assert int(pick) == 1
+
+
+def test_no_candidate_closes_on_a_neighbours_points():
+    """A thin wall 2 cm beside a box (inside the open stroke, clear of the fingers themselves):
+    no proposed grasp may have the wall's observed points in the region the pads sweep, and
+    a grasp closing across the wall is left out for that reason alone."""
+    target = ((0.0, 0.0, 0.025), (0.015, 0.015, 0.025))
+    wall = ((0.0, 0.036, 0.025), (0.03, 0.004, 0.025))
+    eye = np.array([0.0, 0.0, 0.5])
+    pts, ok, _ = _observe([target, wall], eye, (0, 0, 0), res=96)
+    seg = _seg_of(pts, ok, [target, wall])
+    pos, rot, width, score, mask = (np.asarray(x) for x in GEN(
+        jnp.asarray(pts, jnp.float32), jnp.asarray(seg == 0), jnp.asarray(ok),
+        jnp.asarray(eye, jnp.float32)))
+    wall_pts = pts[ok & (seg == 1)]
+
+    def sweeps_wall(k):  # numpy: wall points between the open pads, over the pads' length
+        local = (wall_pts - pos[k]) @ rot[k]
+        return np.any((np.abs(local[:, 0]) <= grasping.FINGER_WIDTH / 2)
+                      & (np.abs(local[:, 1]) <= FINGER_STROKE / 2)
+                      & (local[:, 2] >= grasping.PAD_Z[0]) & (local[:, 2] <= grasping.PAD_Z[1]))
+
+    assert mask.sum() >= 2  # grasps closing along the wall remain
+    assert not any(sweeps_wall(k) for k in np.nonzero(mask)[0])
+    # Top-down grasps closing across the wall (along y) would be free of finger and palm
+    # collisions; they are invalid because the pads would close on the wall.
+    across = [k for k in range(len(mask)) if rot[k][2, 2] < -0.99 and abs(rot[k][1, 1]) > 0.95
+              and not _independent_collision(pos[k], rot[k], width[k], pts[ok])]
+    assert across and all(sweeps_wall(k) and not mask[k] for k in across)

@@ -1,0 +1,113 @@
+"""Grasp outcomes and their classes (apeg_mjx.diagnosis) on the C backend's traced grasps."""
+
+import importlib.util
+import json
+import pathlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from apeg_mjx.diagnosis import (COLUMNS, FAILURE_CLASSES, SUCCESS_CLASSES, GraspDiagnosis,
+                                GraspTrace)
+from apeg_mjx.env import FAILURE, SUCCESS
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def _traced_box_grasps(pad_friction: float):
+    """The top candidate on 3 settled poses of an isolated 4 cm box, with the pads' friction
+    set: (traces, outcomes, diagnosis)."""
+    from apeg_mjx.assets.ur5e_robotiq import GripperConfig
+    from apeg_mjx.env import EnvConfig
+    from apeg_mjx.loop import ClosedLoop
+    from apeg_mjx.scene_gen.scene import isolated_scenes
+    from apeg_mjx.world import build_world
+
+    scenes = isolated_scenes(("block_red",), 3)
+    world = build_world(scenes[0], gripper=GripperConfig(pad_friction=pad_friction))
+    loop = ClosedLoop.build(world, scenes, EnvConfig(impl="c"))
+    env, n = loop.env, len(scenes)
+
+    @jax.jit
+    def run(keys):
+        st = jax.vmap(env.reset_to)(keys, jnp.arange(n))
+        prop = jax.vmap(loop.propose)(st, keys)
+        best = jnp.argmax(jnp.where(prop.mask, prop.score, -1.0), -1)
+        act = jax.vmap(loop.action)(prop, best)
+        out = jax.vmap(env.step)(st, act)
+        return st.data.qpos, act, prop.target, out.info["outcome"], out.info["grasped"]
+
+    env.physics.qpos_trace = []
+    q0, act, target, outcome, grasped = jax.device_get(
+        run(jax.random.split(jax.random.PRNGKey(0), n)))
+    (_, ids, trace), = env.physics.qpos_trace
+    traces = [GraspTrace(q0[e], trace[list(ids).index(e)], act.pos[e], act.rot[e],
+                         int(target[e]), int(grasped[e]), outcome[e] == SUCCESS)
+              for e in range(n)]
+    return traces, outcome, GraspDiagnosis(world, env.grasp_phase_steps(), env.cfg.lift_success)
+
+
+def test_a_held_box_is_a_success_aimed_at():
+    traces, outcome, diag = _traced_box_grasps(1.0)
+    assert np.all(outcome == SUCCESS)
+    for t in traces:
+        name, details = diag.classify(t)
+        assert name == "aimed" and not details["not_pinched_at_end"]
+
+
+def test_a_box_that_slips_out_of_the_pads_is_a_failure():
+    """Slippery pads (friction 0.03): the closing pads squeeze the box up and out, so it rises
+    more than 10 cm (the old rule, "the object that rose most", called that a success), but
+    no pad holds it after the hold: a failure, classified as one."""
+    traces, outcome, diag = _traced_box_grasps(0.03)
+    z = diag.z_adr[0]
+    rose = [np.nanmax(t.qpos[diag.close_end:, z] - t.start_qpos[z]) >= 0.1 for t in traces]
+    assert sum(rose) >= 1
+    assert np.all(outcome == FAILURE)
+    for t in traces:
+        assert diag.classify(t)[0] in FAILURE_CLASSES
+
+
+def _load_script(name):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "experiments" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_breakdown_classes_add_up_to_the_evaluations_grasps(tmp_path):
+    """grasp_failures.py on 2 small cases: every executed grasp gets one class, failures and
+    successes add up, and (inside the script) the successes and grasps equal eval's own
+    episode metrics of the same run."""
+    from apeg_mjx.eval import make_cases
+
+    make_cases(tmp_path / "cases" / "moderate", "moderate", 2, seed=3, objects=6)
+    script = _load_script("grasp_failures")
+    out = tmp_path / "out"
+    assert script.main(["--levels", "moderate", "--methods", "joint_confidence", "fixed_view",
+                        "--cases", str(tmp_path / "cases"), "--out", str(out)]) == 0
+    res = json.loads((out / "grasp_failures.json").read_text())["moderate"]
+    assert (out / "grasp_failures.md").read_text().count("| GSR |") == 1
+    total = 0
+    for m, c in res["counts"].items():
+        assert set(c) == set(COLUMNS)
+        assert c["executed"] == c["success"] + c["failure"]
+        assert c["failure"] == sum(c[k] for k in FAILURE_CLASSES) + c["diverged"]
+        assert c["success"] == sum(c[k] for k in SUCCESS_CLASSES)
+        listed = [g for g in res["grasps"] if g["method"] == m]
+        assert len(listed) == c["executed"] - c["diverged"]
+        total += c["executed"] + c["infeasible"] + c["no_grasp"]
+    assert total >= 2  # at least one cycle of each episode was counted
+
+
+def test_grasp_variants_parses_variants_and_names_a_bad_one():
+    parse = _load_script("grasp_variants").parse_variant
+    assert parse("base") == ("base", {}, {})
+    assert parse("f20:gripper.force_limit=20,env.lift_seconds=0.5") == (
+        "f20", {"force_limit": 20.0}, {"lift_seconds": 0.5})
+    for bad, named in (("x:gripper.pad_friction", "gripper.pad_friction"),
+                       ("x:hand.force=2", "hand.force"), ("x:gripper.force=2", "'force'")):
+        with pytest.raises(SystemExit, match=named):
+            parse(bad)
