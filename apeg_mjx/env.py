@@ -51,6 +51,7 @@ OUTCOME_NAMES = ("success", "failure", "infeasible", "no_grasp")
 GRIPPER_OPEN, GRIPPER_CLOSED = 0.0, 255.0  # 2F-85 actuator control range
 
 GRASP_PHASES = ("approach", "close", "lift", "hold")  # simulated, in this order
+MOTION_PROFILES = ("min_jerk", "linear")
 PARK_XY = (5.0, 5.0)  # m: removed objects rest on the table plane far from everything
 
 
@@ -71,6 +72,10 @@ class EnvConfig:
     close_seconds: float = field(0.30, "simulated closing time")
     lift_seconds: float = field(0.25, "simulated lift time")
     hold_seconds: float = field(0.10, "simulated hold time after the lift")
+    motion_profile: str = field("min_jerk", "path timing of the simulated approach and lift: "
+                                "min_jerk (starts and stops at rest) or linear (constant "
+                                "speed, a step in velocity at each end)",
+                                choices=MOTION_PROFILES)
     collision_checks: int = field(8, "waypoints checked on each kinematic move")
     collision_depth: float = field(0.002, "penetration that counts as a collision, m")
     via_start: bool = field(True, "reach each grasp from the episode's start joints (the IK "
@@ -91,6 +96,7 @@ class EnvConfig:
         check_range("EnvConfig.lift_success", self.lift_success, 0.0, self.lift_height)
         for name in ("approach_seconds", "close_seconds", "lift_seconds", "hold_seconds"):
             check_range(f"EnvConfig.{name}", getattr(self, name), 0.01, 5.0)
+        check_choice("EnvConfig.motion_profile", self.motion_profile, MOTION_PROFILES)
         check_range("EnvConfig.collision_checks", self.collision_checks, 1, 64)
         check_range("EnvConfig.render_chunks", self.render_chunks, 1, 4096)
 
@@ -209,9 +215,11 @@ class GraspEnv:
     def _simulate(self, data, waypoints, phases, active=None):
         """Drive the arm through joint ``waypoints`` (K+1, 6) in ``phases`` of (seconds, gripper).
 
-        Phase k moves linearly from waypoint k to k+1 with the gripper control given; every
-        physics step starts at the path's point and moves at the velocity reaching the next
-        one (the engine integrates the same motion: ARM_ARMATURE). Returns the data, whether
+        Phase k moves along the straight joint path from waypoint k to k+1 with the gripper
+        control given, timed by ``motion_profile`` (min_jerk: the fraction of the path done
+        is 10u^3 - 15u^4 + 6u^5 at time fraction u, so the arm starts and stops at rest and a
+        pinched object is not jerked out of the pads); every physics step starts at the path's
+        point and moves at the velocity reaching the next one (the engine integrates the same motion: ARM_ARMATURE). Returns the data, whether
         the robot hit the scene (arm links, or the table) on the way, and whether both pads
         touch the scene at the end (``held``). ``active`` false: the result will be discarded
         (the C backend then skips the simulation).
@@ -219,6 +227,8 @@ class GraspEnv:
         counts = [self.steps_of(sec) for sec, _ in phases]
         seg = np.concatenate([np.full(c, k) for k, c in enumerate(counts)])
         alpha = np.concatenate([(np.arange(c) + 1) / c for c in counts])
+        if self.cfg.motion_profile == "min_jerk":
+            alpha = alpha ** 3 * (10.0 - 15.0 * alpha + 6.0 * alpha ** 2)
         grip = jnp.concatenate([jnp.full(c, g, jnp.float32) for c, (_, g) in zip(counts, phases)])
         targets = waypoints[seg] + alpha[:, None] * (waypoints[seg + 1] - waypoints[seg])
         starts = jnp.concatenate([waypoints[:1], targets[:-1]])

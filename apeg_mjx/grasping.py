@@ -15,9 +15,10 @@ the paper's g = (x, y, z, theta, gamma, beta, w) as (pos, rot, width).
    slab: the pads' width across, their length along the approach), plus a margin; wider than
    the 85 mm stroke is invalid.
 5. Collision: the fingers open fully for every approach, so no observed point (of the whole
-   scene) may lie inside either finger at the full stroke or the palm (boxes of the 2F-85's
-   size), and no other object's point (nor the table's) inside the closing region the pads
-   sweep between them: the pads would close on it instead. Such candidates are invalid.
+   scene) may lie inside the open gripper's collision geometry (pads, finger links, linkage,
+   base: ``open_gripper_boxes``, grown by ``collision_margin``), and no other object's point
+   (nor the table's) inside the closing region the pads sweep between them: the pads would
+   close on it instead. Such candidates are invalid.
 6. Confidence in [0, 1]: antipodal quality (each jaw meets a flat face spread over the pad's
    width, not a corner; the seed normal across the closing axis), centrality (the fingers'
    centre near the region's centroid: no corner cuts), approach (cos^4 of the tilt from
@@ -34,17 +35,12 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from apeg_mjx.assets.ur5e_robotiq import FINGER_STROKE
+from apeg_mjx.assets.ur5e_robotiq import FINGER_STROKE, open_gripper_boxes
 from apeg_mjx.config import check_range, field
 
-FINGER_WIDTH = 0.022  # m, pad extent along the gripper x axis
-FINGER_THICKNESS = 0.008  # m, along the closing axis
-FINGER_LENGTH = 0.045  # m, along the approach, from the pinch point up
-PALM_HALF = (0.045, 0.06, 0.03)  # m, palm box half sizes (x, y, z) above the fingers
-# m, the pads' extent along the approach axis from the pinch point (+ = deeper): the model's
-# pad boxes span -0.033 to +0.004 (assets/ur5e_robotiq, the pinch site between the pad tips).
-PAD_Z = (-0.033, 0.004)
+FINGER_LENGTH = 0.045  # m, along the approach, from the pinch point up (clearance score)
 W_ANTIPODAL, W_CENTRAL, W_APPROACH, W_CLEARANCE = 0.3, 0.3, 0.25, 0.15  # confidence weights
 
 
@@ -57,6 +53,8 @@ class GraspConfig:
     min_pinch_height: float = field(0.012, "the pinch stays this far above the table (z = 0), m")
     width_margin: float = field(0.01, "added to the measured width, m")
     min_points: int = field(10, "regions with fewer points give no candidates")
+    collision_margin: float = field(0.003, "the gripper's geometry grown by this for the "
+                                    "observed-cloud collision check, m")
 
     def __post_init__(self):
         check_range("GraspConfig.num_seeds", self.num_seeds, 1, 512)
@@ -64,6 +62,7 @@ class GraspConfig:
         check_range("GraspConfig.k", self.k, 3, 128)
         check_range("GraspConfig.grasp_depth", self.grasp_depth, 0.0, 0.08)
         check_range("GraspConfig.min_pinch_height", self.min_pinch_height, 0.0, 0.1)
+        check_range("GraspConfig.collision_margin", self.collision_margin, 0.0, 0.05)
 
     @property
     def num_candidates(self) -> int:
@@ -117,11 +116,25 @@ def _in_box(local, centre, half):
     return jnp.all(jnp.abs(local - centre) <= half, axis=-1)
 
 
+def pad_slab() -> tuple[float, float, float, float]:
+    """The region between the open pads in the grasp frame (m): (half width along x, inner
+    half gap along y, lowest z, highest z; z along the approach, + deeper than the pinch)."""
+    c, h = open_gripper_boxes()["pads"]
+    lo, hi = c - h, c + h
+    return (float(h[:, 0].min()), float(np.min(np.abs(c[:, 1]) - h[:, 1])),
+            float(lo[:, 2].max()), float(hi[:, 2].min()))
+
+
 def generate_grasps(points, region_mask, valid, cam_pos, cfg: GraspConfig = GraspConfig()):
     """Candidates of one region of an observed cloud ``points`` (P, 3) with ``valid`` (P,)
     points, the region ``region_mask`` (P,): pos (K, 3), rot (K, 3, 3), width (K,), score (K,),
     mask (K,)."""
     enough = jnp.sum(region_mask) >= cfg.min_points
+    pad_x, pad_y, pad_z0, pad_z1 = pad_slab()
+    boxes = [open_gripper_boxes()[k] for k in ("pads", "links")]
+    box_c = jnp.asarray(np.concatenate([b[0] for b in boxes]), jnp.float32)
+    box_h = jnp.asarray(np.concatenate([b[1] for b in boxes]) + cfg.collision_margin,
+                        jnp.float32)
     seeds = farthest_point_sampling(points, region_mask, cfg.num_seeds)
     normals = estimate_normals(points, region_mask, seeds, cam_pos, cfg.k)
     down = jnp.broadcast_to(jnp.array([0.0, 0.0, -1.0]), normals.shape)
@@ -136,7 +149,7 @@ def generate_grasps(points, region_mask, valid, cam_pos, cfg: GraspConfig = Gras
     # Deep enough for the pads to reach a round object's widest slice, but the fingertips stay
     # above the table (z = 0): the depth shrinks for seeds low on the table.
     # On a tilted approach the open fingers' lowest corners sit below the pinch point.
-    below = 0.5 * FINGER_STROKE * jnp.abs(rot[:, 2, 1]) + 0.5 * FINGER_WIDTH * jnp.abs(rot[:, 2, 0])
+    below = pad_y * jnp.abs(rot[:, 2, 1]) + pad_x * jnp.abs(rot[:, 2, 0])
     down_rate = jnp.maximum(-rot[:, 2, 2], 1e-3)
     depth = jnp.clip((base[:, 2] - below - cfg.min_pinch_height) / down_rate, 0.0,
                      cfg.grasp_depth)
@@ -144,8 +157,8 @@ def generate_grasps(points, region_mask, valid, cam_pos, cfg: GraspConfig = Gras
 
     def evaluate(p, R, n_seed):
         local_region = (points - p) @ R  # region points in the grasp frame
-        between = region_mask & (jnp.abs(local_region[:, 0]) <= FINGER_WIDTH / 2) & \
-            (local_region[:, 2] >= PAD_Z[0]) & (local_region[:, 2] <= PAD_Z[1])
+        between = region_mask & (jnp.abs(local_region[:, 0]) <= pad_x) & \
+            (local_region[:, 2] >= pad_z0) & (local_region[:, 2] <= pad_z1)
         y = local_region[:, 1]
         lo = jnp.min(jnp.where(between, y, jnp.inf))
         hi = jnp.max(jnp.where(between, y, -jnp.inf))
@@ -154,16 +167,11 @@ def generate_grasps(points, region_mask, valid, cam_pos, cfg: GraspConfig = Gras
         centre_shift = jnp.where(has, 0.5 * (hi + lo), 0.0)
         p = p + centre_shift * R[:, 1]  # centre the fingers on the object
         local = (points - p) @ R
-        half_open = FINGER_STROKE / 2
-        finger_half = jnp.array([FINGER_WIDTH / 2, FINGER_THICKNESS / 2, FINGER_LENGTH / 2])
-        hits = (_in_box(local, jnp.array([0.0, half_open + FINGER_THICKNESS / 2,
-                                          -FINGER_LENGTH / 2 + 0.01]), finger_half)
-                | _in_box(local, jnp.array([0.0, -half_open - FINGER_THICKNESS / 2,
-                                            -FINGER_LENGTH / 2 + 0.01]), finger_half)
-                | _in_box(local, jnp.array([0.0, 0.0, -FINGER_LENGTH - PALM_HALF[2]]),
-                          jnp.array(PALM_HALF)))
-        closing = _in_box(local, jnp.array([0.0, 0.0, 0.5 * (PAD_Z[0] + PAD_Z[1])]),
-                          jnp.array([FINGER_WIDTH / 2, half_open, 0.5 * (PAD_Z[1] - PAD_Z[0])]))
+        hits = _in_box(local, box_c[0], box_h[0])
+        for b in range(1, box_c.shape[0]):
+            hits = hits | _in_box(local, box_c[b], box_h[b])
+        closing = _in_box(local, jnp.array([0.0, 0.0, 0.5 * (pad_z0 + pad_z1)]),
+                          jnp.array([pad_x, pad_y, 0.5 * (pad_z1 - pad_z0)]))
         collides = jnp.any((hits & valid) | (closing & others))
         # Antipodal: each jaw should meet a flat face across the whole pad, not a corner: the
         # points within 5 mm of each jaw's contact should spread over the pad's width.
@@ -175,7 +183,7 @@ def generate_grasps(points, region_mask, valid, cam_pos, cfg: GraspConfig = Gras
 
         near_lo = between & (y <= lo + 0.005)
         near_hi = between & (y >= hi - 0.005)
-        contact = jnp.clip(jnp.minimum(spread(near_lo), spread(near_hi)) / (0.8 * FINGER_WIDTH),
+        contact = jnp.clip(jnp.minimum(spread(near_lo), spread(near_hi)) / (1.6 * pad_x),
                            0.0, 1.0)
         antipodal = jnp.where(has, contact, 0.0) * \
             (0.5 + 0.5 * (1.0 - jnp.abs(jnp.dot(n_seed, R[:, 1]))))

@@ -18,21 +18,42 @@ def _box_scene(half=(0.02, 0.03, 0.025)):
     return pts, ok, on_box, eye
 
 
-def _independent_collision(pos, R, width, scene):
-    """numpy: does any scene point fall inside a finger or the palm of the open gripper?"""
+def _independent_collision(pos, R, width, scene, margin=0.003):
+    """numpy: does any scene point fall inside the open gripper's collision boxes?"""
+    from apeg_mjx.assets.ur5e_robotiq import open_gripper_boxes
+
     local = (scene - pos) @ R
-    h = FINGER_STROKE / 2  # the fingers open fully for every approach
-    fz = (-grasping.FINGER_LENGTH + 0.01, 0.01)
-    inside = False
-    for sign in (1, -1):
-        y0 = sign * (h + grasping.FINGER_THICKNESS / 2)
-        inside |= np.any((np.abs(local[:, 0]) <= grasping.FINGER_WIDTH / 2)
-                         & (np.abs(local[:, 1] - y0) <= grasping.FINGER_THICKNESS / 2)
-                         & (local[:, 2] >= fz[0]) & (local[:, 2] <= fz[1]))
-    px, py, pz = grasping.PALM_HALF
-    inside |= np.any((np.abs(local[:, 0]) <= px) & (np.abs(local[:, 1]) <= py)
-                     & (np.abs(local[:, 2] + grasping.FINGER_LENGTH + pz) <= pz))
-    return inside
+    for centres, halves in open_gripper_boxes().values():
+        for c, h in zip(centres, halves):
+            if np.any(np.all(np.abs(local - c) <= h + margin, axis=1)):
+                return True
+    return False
+
+
+def test_open_gripper_boxes_hold_the_gripper_geometry():
+    """Every corner of every collision geom of the open gripper (MuJoCo C, the pinch frame)
+    lies in its box; the pads' inner faces are the 85 mm stroke apart."""
+    import mujoco
+
+    from apeg_mjx.assets import ur5e_robotiq as robot
+
+    boxes = robot.open_gripper_boxes()
+    m = robot.arm_model()
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    site = m.site(robot.PINCH_SITE).id
+    R, p = d.site_xmat[site].reshape(3, 3), d.site_xpos[site]
+    first = m.body(robot.GRIPPER + "base_mount").id
+    signs = np.array(np.meshgrid(*[[-1, 1]] * 3)).reshape(3, -1).T
+    geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] >= first and m.geom_contype[g]]
+    assert len(geoms) == 14
+    for g in geoms:
+        corners = d.geom_xpos[g] + (signs * m.geom_size[g]) @ d.geom_xmat[g].reshape(3, 3).T
+        local = (corners - p) @ R
+        assert any(np.all(np.abs(local - c) <= h + 1e-9)
+                   for cs, hs in boxes.values() for c, h in zip(cs, hs)), m.geom(g).name
+    half_gap = grasping.pad_slab()[1]
+    assert abs(2 * half_gap - FINGER_STROKE) < 0.001
 
 
 def test_box_candidates_respect_stroke_and_observed_cloud():
@@ -89,7 +110,7 @@ def test_a_boxed_in_target_falls_back_to_clearing_a_neighbour():
     from apeg_mjx.grounding import grasp_regions
 
     target = ((0.0, 0.0, 0.02), (0.02, 0.02, 0.02))
-    walls = [((0.04, 0.0, 0.03), (0.012, 0.06, 0.03)), ((-0.04, 0.0, 0.03), (0.012, 0.06, 0.03)),
+    walls = [((0.04, 0.0, 0.03), (0.012, 0.03, 0.03)), ((-0.04, 0.0, 0.03), (0.012, 0.03, 0.03)),
              ((0.0, 0.074, 0.025), (0.028, 0.012, 0.025)),
              ((0.0, -0.074, 0.025), (0.028, 0.012, 0.025))]
     far = ((0.2, 0.2, 0.02), (0.02, 0.02, 0.02))
@@ -153,11 +174,12 @@ def test_no_candidate_closes_on_a_neighbours_points():
         jnp.asarray(eye, jnp.float32)))
     wall_pts = pts[ok & (seg == 1)]
 
+    pad_x, pad_y, z0, z1 = grasping.pad_slab()
+
     def sweeps_wall(k):  # numpy: wall points between the open pads, over the pads' length
         local = (wall_pts - pos[k]) @ rot[k]
-        return np.any((np.abs(local[:, 0]) <= grasping.FINGER_WIDTH / 2)
-                      & (np.abs(local[:, 1]) <= FINGER_STROKE / 2)
-                      & (local[:, 2] >= grasping.PAD_Z[0]) & (local[:, 2] <= grasping.PAD_Z[1]))
+        return np.any((np.abs(local[:, 0]) <= pad_x) & (np.abs(local[:, 1]) <= pad_y)
+                      & (local[:, 2] >= z0) & (local[:, 2] <= z1))
 
     assert mask.sum() >= 2  # grasps closing along the wall remain
     assert not any(sweeps_wall(k) for k in np.nonzero(mask)[0])

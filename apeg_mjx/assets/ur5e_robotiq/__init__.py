@@ -35,6 +35,7 @@ the workspace centred at the origin.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import mujoco
 import numpy as np
@@ -53,7 +54,7 @@ PINCH_SITE = GRIPPER + "pinch"  # between the pads' tips: the grasp point
 CAMERA = GRIPPER + "wrist_camera"
 CAMERA_SITE = GRIPPER + "wrist_camera_site"  # same frame as the camera, for IK
 ROBOT_CONTYPE, ROBOT_CONAFFINITY, ROBOT_GROUP = 2, 1, 4
-PAD_FRICTION = (1.0, 0.01, 0.0001)
+PAD_FRICTION = (1.5, 0.01, 0.0001)
 PAD_CONDIM = 4
 FINGER_STROKE = 0.085  # m, fully open
 ARM_ARMATURE = 1.0e4  # kg m^2 on each arm joint: the arm is driven kinematically (see above)
@@ -194,6 +195,42 @@ def arm_model(camera: CameraConfig = CameraConfig()) -> mujoco.MjModel:
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST  # as the scene's
     attach_robot(spec, camera)
     return spec.compile()
+
+
+@functools.cache
+def open_gripper_boxes() -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The open 2F-85's collision geometry in the pinch-site frame (x, closing y, approach z;
+    metres), as boxes aligned with that frame (each geom's bounding box): ``{"pads": (centres
+    (2, 3), half sizes (2, 3)), "links": (...)}``, the pads (each pad's two boxes merged) and
+    every other gripper collision geom (mount, base, drivers, couplers, spring links,
+    followers). What a grasp must find free of other objects before it closes."""
+    m = arm_model()
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)  # qpos0: fingers fully open
+    site = m.site(PINCH_SITE).id
+    R, p = d.site_xmat[site].reshape(3, 3), d.site_xpos[site]
+    first = m.body(GRIPPER + "base_mount").id
+    pads, links = {}, []
+    for g in range(m.ngeom):
+        if m.geom_bodyid[g] < first or not m.geom_contype[g]:
+            continue
+        if m.geom_type[g] != mujoco.mjtGeom.mjGEOM_BOX:
+            raise ValueError(f"gripper geom {m.geom(g).name!r} is not a box")
+        centre = (d.geom_xpos[g] - p) @ R
+        half = np.abs(R.T @ d.geom_xmat[g].reshape(3, 3)) @ m.geom_size[g]
+        box = np.stack([centre - half, centre + half])
+        name = m.body(m.geom_bodyid[g]).name
+        if name.endswith("_pad"):
+            lo, hi = pads.get(name, (box[0], box[1]))
+            pads[name] = (np.minimum(lo, box[0]), np.maximum(hi, box[1]))
+        else:
+            links.append(box)
+
+    def boxes(lo_hi):
+        lo_hi = np.asarray(lo_hi)
+        return 0.5 * (lo_hi[:, 0] + lo_hi[:, 1]), 0.5 * (lo_hi[:, 1] - lo_hi[:, 0])
+
+    return {"pads": boxes(list(pads.values())), "links": boxes(links)}
 
 
 def arm_qpos_addr(model: mujoco.MjModel) -> np.ndarray:
