@@ -179,7 +179,7 @@ class Breakdown:
 
     def log_outcome(self, level, k, st, methods, meth, a):
         info, done, nonfinite = jax.device_get((st.info, st.done, st.metrics["nonfinite"]))
-        (n, ids, trace), = self.physics.qpos_trace  # one simulate call per cycle
+        n, ids, trace = self.physics.qpos_trace[0]  # the grasp's (the release follows)
         self.physics.qpos_trace = None
         row = {int(e): j for j, e in enumerate(ids)}
         a = np.asarray(jax.device_get(a))

@@ -11,7 +11,8 @@ Grasp execution (documented simplification): moves between poses far apart (view
 episode's start joints -> pre-grasp with ``via_start``, lift -> next view) are kinematic: the
 arm is placed at the target joints, with the straight joint-space path checked for collisions
 at ``collision_checks`` waypoints. The approach (10 cm
-along the gripper axis), closing, lift (15 cm up) and hold are simulated: the arm is driven
+along the gripper axis), closing, lift (15 cm up), hold and release (the gripper opens, what it
+let go of settles) are simulated: the arm is driven
 kinematically (its joint positions and velocities prescribed every physics step along the
 straight joint path; heavy armature keeps the engine's arm motion equal to the prescribed one,
 see ``assets/ur5e_robotiq``), the gripper by its own actuator and linkage, and the objects by
@@ -72,6 +73,9 @@ class EnvConfig:
     close_seconds: float = field(0.30, "simulated closing time")
     lift_seconds: float = field(0.25, "simulated lift time")
     hold_seconds: float = field(0.10, "simulated hold time after the lift")
+    release_seconds: float = field(0.30, "simulated time after the gripper opens (arm at the "
+                                   "lift pose), so that what it released or disturbed comes "
+                                   "to rest before the next image")
     motion_profile: str = field("min_jerk", "path timing of the simulated approach and lift: "
                                 "min_jerk (starts and stops at rest) or linear (constant "
                                 "speed, a step in velocity at each end)",
@@ -94,7 +98,8 @@ class EnvConfig:
         check_range("EnvConfig.approach_distance", self.approach_distance, 0.0, 0.3)
         check_range("EnvConfig.lift_height", self.lift_height, 0.0, 0.5)
         check_range("EnvConfig.lift_success", self.lift_success, 0.0, self.lift_height)
-        for name in ("approach_seconds", "close_seconds", "lift_seconds", "hold_seconds"):
+        for name in ("approach_seconds", "close_seconds", "lift_seconds", "hold_seconds",
+                     "release_seconds"):
             check_range(f"EnvConfig.{name}", getattr(self, name), 0.01, 5.0)
         check_choice("EnvConfig.motion_profile", self.motion_profile, MOTION_PROFILES)
         check_range("EnvConfig.collision_checks", self.collision_checks, 1, 64)
@@ -312,6 +317,13 @@ class GraspEnv:
         qvel = jnp.where(success, jax.lax.dynamic_update_slice(d.qvel, jnp.zeros(6), (vadr,)),
                          d.qvel)
         d = d.replace(qpos=qpos, qvel=qvel, ctrl=d.ctrl.at[self.finger_act].set(GRIPPER_OPEN))
+        # The gripper opens above the scene and what it let go of (a failed grasp's object
+        # held up, neighbours it disturbed) falls and settles before the camera looks again:
+        # without this the next image showed a dropped object in mid-air, and the next grasp
+        # was planned on it (experiments/grasp_failures.py).
+        released, _, _ = self._simulate(d, jnp.stack([q_lift, q_lift]),
+                                        [(cfg.release_seconds, GRIPPER_OPEN)], active=feasible)
+        d = jax.tree_util.tree_map(lambda a, b: jnp.where(feasible, a, b), released, d)
         q_end = d.qpos[self.arm_qadr]
         d, _ = self._kinematic_move(d, q_end, action.view_q, check=False)
         # A non-finite (diverged) simulation: this env restarts its scene, counted.

@@ -80,7 +80,7 @@ def run_variant(scenes, case, act, aimed, gripper: dict, env_kw: dict, threads: 
     t0 = time.perf_counter()
     start, outcome, grasped = jax.device_get(compiled(keys, act))
     secs = time.perf_counter() - t0
-    (_, ids, trace), = env.physics.qpos_trace
+    _, ids, trace = env.physics.qpos_trace[0]  # the grasp's (the release follows)
     row = {int(e): j for j, e in enumerate(ids)}
     classes = []
     for g in range(G):

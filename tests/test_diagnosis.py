@@ -42,7 +42,7 @@ def _traced_box_grasps(pad_friction: float):
     env.physics.qpos_trace = []
     q0, act, target, outcome, grasped = jax.device_get(
         run(jax.random.split(jax.random.PRNGKey(0), n)))
-    (_, ids, trace), = env.physics.qpos_trace
+    _, ids, trace = env.physics.qpos_trace[0]  # the grasp's (the release follows)
     traces = [GraspTrace(q0[e], trace[list(ids).index(e)], act.pos[e], act.rot[e],
                          int(target[e]), int(grasped[e]), outcome[e] == SUCCESS)
               for e in range(n)]
