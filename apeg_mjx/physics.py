@@ -328,32 +328,46 @@ class CPhysics(Physics):
         return self._save(views, lead) + (hit.reshape(lead),)
 
     def _host_simulate(self, *args):
+        from mujoco.batch import SimulationError
+
         fields = dict(zip(C_FIELDS, args[:6]))
         starts, targets, grip, active = args[6:]
         (b, views, sens, _, _), lead, n = self._load(fields)
         steps = starts.shape[-2]
         starts, targets = starts.reshape(n, steps, 6), targets.reshape(n, steps, 6)
         grip = grip.reshape(n, steps)
-        ids = np.flatnonzero(active.reshape(n))
-        hit, held = np.zeros(n, bool), np.zeros(n, bool)
-        if len(ids):
-            qpos, qvel, ctrl = views["qpos"], views["qvel"], views["ctrl"]
-            qa, va = np.ix_(ids, self.arm_qadr), np.ix_(ids, self.arm_vadr)
-            ca = np.ix_(ids, self.arm_act)
-            trace = None if self.qpos_trace is None else np.empty((len(ids), steps, qpos.shape[1]))
-            for t in range(steps):
-                qpos[qa] = starts[ids, t]
-                qvel[va] = (targets[ids, t] - starts[ids, t]) / self.dt
-                ctrl[ca] = targets[ids, t]
-                ctrl[ids, self.finger_act] = grip[ids, t]
+        traced = ids = np.flatnonzero(active.reshape(n))
+        hit, held, failed = np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool)
+        qpos, qvel, ctrl = views["qpos"], views["qvel"], views["ctrl"]
+        trace = None
+        if self.qpos_trace is not None and len(ids):
+            trace = np.empty((len(ids), steps, qpos.shape[1]))
+        for t in range(steps):
+            if not len(ids):
+                break
+            qpos[np.ix_(ids, self.arm_qadr)] = starts[ids, t]
+            qvel[np.ix_(ids, self.arm_vadr)] = (targets[ids, t] - starts[ids, t]) / self.dt
+            ctrl[np.ix_(ids, self.arm_act)] = targets[ids, t]
+            ctrl[ids, self.finger_act] = grip[ids, t]
+            try:
                 b.step(ids)
-                hit[ids] |= self._collided(sens[ids])
-                if trace is not None:
-                    trace[:, t] = qpos[ids]
-            held[ids] = self._held(sens[ids])  # at the last step
+            except SimulationError as e:
+                # MuJoCo gave up on these (an exploding contact pile overflowed its arena):
+                # they kept their state and go back diverged (NaN), as a state that turned
+                # non-finite does, so the env resets them alone; the others ran the step.
+                failed[e.ids] = True
+                ids = ids[~failed[ids]]
+            hit[ids] |= self._collided(sens[ids])
             if trace is not None:
-                self.qpos_trace.append((n, ids, trace))
-        return self._save(views, lead) + (hit.reshape(lead), held.reshape(lead))
+                trace[:, t] = qpos[traced]
+        held[ids] = self._held(sens[ids])  # at the last step
+        if trace is not None:
+            self.qpos_trace.append((n, traced, trace))
+        out = self._save(views, lead)
+        if failed.any():
+            qpos_out = out[C_FIELDS.index("qpos")]
+            qpos_out.reshape(n, -1)[failed] = np.nan
+        return out + (hit.reshape(lead), held.reshape(lead))
 
     def _host_render(self, *args):
         fields = dict(zip(C_FIELDS, args))

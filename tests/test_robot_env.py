@@ -148,16 +148,20 @@ def test_view_table_keeps_only_reachable_views(mink_ik, tmp_path, monkeypatch):
     np.testing.assert_array_equal(again.joints, table.joints)
 
 
-@pytest.fixture(scope="session", params=["c", "jax"])
-def box_env(request):
-    """The isolated 4 cm box, 2 envs, on each physics backend."""
+def _box_env(impl: str):
     from apeg_mjx.env import BatchedGraspEnv, EnvConfig, GraspEnv, scene_bank
 
     scene = Scene("Give me the block", "block", ("block_red",),
                   np.array([[0.05, 0.0, 0.02, 1.0, 0.0, 0.0, 0.0]]), (0,))
     world = build_world(scene)
     bank_q, bank_t = scene_bank(world, [scene])
-    return BatchedGraspEnv(GraspEnv(world, bank_q, bank_t, EnvConfig(impl=request.param)))
+    return BatchedGraspEnv(GraspEnv(world, bank_q, bank_t, EnvConfig(impl=impl)))
+
+
+@pytest.fixture(scope="session", params=["c", "jax"])
+def box_env(request):
+    """The isolated 4 cm box, 2 envs, on each physics backend."""
+    return _box_env(request.param)
 
 
 def _action(positions, view_q):
@@ -268,3 +272,32 @@ def test_whole_workspace_is_reachable_top_down(mink_ik, view_q):
                                         extra_seeds=[view_q, robot.HOME_Q])
                     assert res.ok, (x, y, z, yaw, res.pos_err, res.rot_err)
 
+
+
+def test_a_simulation_mujoco_raises_in_resets_only_its_env(view_q, monkeypatch):
+    """C backend (MJX raises no such errors): when MuJoCo raises in one simulation of a batch
+    step (``SimulationError``, e.g. an exploding pile overflowing its arena), that env goes
+    back diverged and restarts its scene alone, counted as non-finite; the other env's grasp
+    completes."""
+    from mujoco.batch import Batch, SimulationError
+
+    from apeg_mjx.env import SUCCESS
+
+    real_step, calls = Batch.step, []
+
+    def step(self, ids=None, *a, **kw):
+        calls.append(1)
+        if len(calls) == 20:  # inside the first grasp's simulated approach
+            real_step(self, ids[ids != 1], *a, **kw)  # the other sims run; sim 1 keeps its state
+            raise SimulationError(np.array([1]), "injected: stack overflow", len(ids))
+        return real_step(self, ids, *a, **kw)
+
+    monkeypatch.setattr(Batch, "step", step)
+    box_env = _box_env("c")
+    state = box_env.reset(jax.random.split(jax.random.PRNGKey(3), 2))
+    out = box_env.step(state, _action([[0.05, 0.0, 0.025], [0.05, 0.0, 0.025]], view_q))
+    assert len(calls) > 20
+    assert out.metrics["nonfinite"].tolist() == [0, 1]
+    assert int(out.info["outcome"][0]) == SUCCESS and bool(out.done[1])
+    assert bool(jnp.all(jnp.isfinite(out.data.qpos)))
+    np.testing.assert_allclose(np.asarray(out.data.qpos)[1, :3], [0.05, 0.0, 0.02], atol=0.005)

@@ -9,7 +9,7 @@ project's own, all primitives MJX collides with objects:
   box-cylinder collision).
 - 2F-85: each Menagerie collision mesh (mount, base, drivers, couplers, spring links, followers)
   becomes the box of its mesh's bounding box in the geom frame; the pads keep the Menagerie
-  boxes, with friction 1.0 and condim 4 (torsional friction, so a pinched object does not spin
+  boxes, with friction 1.5 and condim 4 (torsional friction, so a pinched object does not spin
   about the pad normal). The gripper keeps its real kinematics: the 4-bar linkage (connect
   equalities, a fixed tendon) and the 0-85 mm stroke.
 - The arm is driven kinematically in simulation (the env prescribes its joint positions and
