@@ -224,10 +224,11 @@ class GraspEnv:
         control given, timed by ``motion_profile`` (min_jerk: the fraction of the path done
         is 10u^3 - 15u^4 + 6u^5 at time fraction u, so the arm starts and stops at rest and a
         pinched object is not jerked out of the pads); every physics step starts at the path's
-        point and moves at the velocity reaching the next one (the engine integrates the same motion: ARM_ARMATURE). Returns the data, whether
-        the robot hit the scene (arm links, or the table) on the way, and whether both pads
-        touch the scene at the end (``held``). ``active`` false: the result will be discarded
-        (the C backend then skips the simulation).
+        point and moves at the velocity reaching the next one (the engine integrates the same
+        motion: ARM_ARMATURE). Returns the data, whether the robot hit the scene (arm links,
+        or the table) on the way, and whether both pads touch the scene at the end (``held``).
+        ``active`` false: the result will be discarded (the C backend then skips the
+        simulation).
         """
         counts = [self.steps_of(sec) for sec, _ in phases]
         seg = np.concatenate([np.full(c, k) for k, c in enumerate(counts)])
@@ -318,9 +319,8 @@ class GraspEnv:
                          d.qvel)
         d = d.replace(qpos=qpos, qvel=qvel, ctrl=d.ctrl.at[self.finger_act].set(GRIPPER_OPEN))
         # The gripper opens above the scene and what it let go of (a failed grasp's object
-        # held up, neighbours it disturbed) falls and settles before the camera looks again:
-        # without this the next image showed a dropped object in mid-air, and the next grasp
-        # was planned on it (experiments/grasp_failures.py).
+        # held up, neighbours it disturbed) settles before the camera looks again, so that no
+        # grasp is planned on an object in mid-air.
         released, _, _ = self._simulate(d, jnp.stack([q_lift, q_lift]),
                                         [(cfg.release_seconds, GRIPPER_OPEN)], active=feasible)
         d = jax.tree_util.tree_map(lambda a, b: jnp.where(feasible, a, b), released, d)
