@@ -11,7 +11,7 @@ Grasp execution (documented simplification): moves between poses far apart (view
 episode's start joints -> pre-grasp with ``via_start``, lift -> next view) are kinematic: the
 arm is placed at the target joints, with the straight joint-space path checked for collisions
 at ``collision_checks`` waypoints. The approach (10 cm
-along the gripper axis), closing, lift (15 cm up), hold and release (the gripper opens, what it
+along the gripper axis), closing, lift (20 cm up), hold and release (the gripper opens, what it
 let go of settles) are simulated: the arm is driven
 kinematically (its joint positions and velocities prescribed every physics step along the
 straight joint path; heavy armature keeps the engine's arm motion equal to the prescribed one,
@@ -67,15 +67,19 @@ class EnvConfig:
     sim_dt: float = field(0.0, "physics timestep, s; 0 = the backend's (c 0.004, jax 0.002: "
                           "physics.DEFAULT_SIM_DT)")
     approach_distance: float = field(0.10, "pre-grasp offset along the gripper axis, m")
-    lift_height: float = field(0.15, "lift after closing, m")
+    lift_height: float = field(0.20, "lift after closing, m (a long object pinched off its "
+                               "centre must pivot clear of the table)")
     lift_success: float = field(0.10, "an object this much above its start is lifted, m")
     approach_seconds: float = field(0.15, "simulated approach time")
     close_seconds: float = field(0.30, "simulated closing time")
-    lift_seconds: float = field(0.25, "simulated lift time")
+    lift_seconds: float = field(0.35, "simulated lift time")
     hold_seconds: float = field(0.10, "simulated hold time after the lift")
     release_seconds: float = field(0.30, "simulated time after the gripper opens (arm at the "
                                    "lift pose), so that what it released or disturbed comes "
                                    "to rest before the next image")
+    noslip_iterations: int = field(3, "iterations of MuJoCo's no-slip solver from the closing "
+                                   "on (c backend; MJX has none): a pinched object does not "
+                                   "creep out of the soft pad contacts")
     motion_profile: str = field("min_jerk", "path timing of the simulated approach and lift: "
                                 "min_jerk (starts and stops at rest) or linear (constant "
                                 "speed, a step in velocity at each end)",
@@ -102,6 +106,7 @@ class EnvConfig:
                      "release_seconds"):
             check_range(f"EnvConfig.{name}", getattr(self, name), 0.01, 5.0)
         check_choice("EnvConfig.motion_profile", self.motion_profile, MOTION_PROFILES)
+        check_range("EnvConfig.noslip_iterations", self.noslip_iterations, 0, 100)
         check_range("EnvConfig.collision_checks", self.collision_checks, 1, 64)
         check_range("EnvConfig.render_chunks", self.render_chunks, 1, 4096)
 
@@ -151,7 +156,7 @@ class GraspEnv:
         self.world, self.cfg = world, cfg
         m = world.model
         self.physics = make_physics(world, cfg.impl, cfg.collision_checks, cfg.collision_depth,
-                                    cfg.threads, cfg.sim_dt)
+                                    cfg.threads, cfg.sim_dt, cfg.noslip_iterations)
         self.impl = self.physics.impl
         self.mj_model = m
         self.bank_qpos = jnp.asarray(bank_qpos, jnp.float32)
@@ -217,7 +222,7 @@ class GraspEnv:
 
     # --- motion helpers ---------------------------------------------------------------------
 
-    def _simulate(self, data, waypoints, phases, active=None):
+    def _simulate(self, data, waypoints, phases, active=None, noslip_phase=None):
         """Drive the arm through joint ``waypoints`` (K+1, 6) in ``phases`` of (seconds, gripper).
 
         Phase k moves along the straight joint path from waypoint k to k+1 with the gripper
@@ -228,7 +233,7 @@ class GraspEnv:
         motion: ARM_ARMATURE). Returns the data, whether the robot hit the scene (arm links,
         or the table) on the way, and whether both pads touch the scene at the end (``held``).
         ``active`` false: the result will be discarded (the C backend then skips the
-        simulation).
+        simulation). From phase ``noslip_phase`` on the no-slip solver runs (``c``).
         """
         counts = [self.steps_of(sec) for sec, _ in phases]
         seg = np.concatenate([np.full(c, k) for k, c in enumerate(counts)])
@@ -238,7 +243,9 @@ class GraspEnv:
         grip = jnp.concatenate([jnp.full(c, g, jnp.float32) for c, (_, g) in zip(counts, phases)])
         targets = waypoints[seg] + alpha[:, None] * (waypoints[seg + 1] - waypoints[seg])
         starts = jnp.concatenate([waypoints[:1], targets[:-1]])
-        data, hit, held = self.physics.simulate(data, starts, targets, grip, active)
+        noslip_from = None if noslip_phase is None else int(sum(counts[:noslip_phase]))
+        data, hit, held = self.physics.simulate(data, starts, targets, grip, active,
+                                                noslip_from)
         data = data.replace(qpos=data.qpos.at[self.arm_qadr].set(waypoints[-1]),
                             qvel=data.qvel.at[self.arm_vadr].set(0.0))
         return data, hit, held
@@ -295,7 +302,7 @@ class GraspEnv:
             d, jnp.stack([q_pre, q_grasp, q_grasp, q_lift, q_lift]),
             [(cfg.approach_seconds, opening), (cfg.close_seconds, GRIPPER_CLOSED),
              (cfg.lift_seconds, GRIPPER_CLOSED), (cfg.hold_seconds, GRIPPER_CLOSED)],
-            active=reachable & ~hit_move & execute)
+            active=reachable & ~hit_move & execute, noslip_phase=1)
         rise = d.qpos[self.object_qadr + 2] - z0
         rise = jnp.where(state.info["removed"], -jnp.inf, rise)
         grasped = jnp.argmax(rise)

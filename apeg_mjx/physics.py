@@ -6,12 +6,14 @@ envs), with the same meaning:
 - ``data0``: the state template; ``forward(d)``: derived quantities at ``d``'s state;
 - ``kinematic_move(d, q_from, q_to, check)``: the arm placed at ``q_to``, and whether the
   straight joint path hit the scene at ``collision_checks`` waypoints (``check``);
-- ``simulate(d, starts, targets, grip, active)``: the kinematically driven arm (per physics
+- ``simulate(d, starts, targets, grip, active, noslip_from)``: the kinematically driven arm (per physics
   step its joints start at ``starts[t]`` and move at the velocity that reaches ``targets[t]``),
   the gripper control ``grip[t]`` and contact physics for every object; returns the state,
   whether the robot hit the scene (an arm link touching anything, or any robot geom touching
   the table, deeper than ``collision_depth``) on any step, and whether at the last step both
   pads touch a scene geom (``held``: what is lifted is pinched, not riding on the gripper);
+  ``noslip_from`` (a Python int, or None): from this step on MuJoCo's no-slip solver runs
+  ``noslip_iterations`` (``c`` only; MJX has no no-slip solver and ignores it);
 - ``render(d)``: the wrist camera's depth (z-depth, m, 0 = no return) and segmentation (object
   index, -1 = table or none), camera position and camera-to-world rotation.
 
@@ -28,6 +30,7 @@ turns non-finite, as MJX's does, and the env resets that one env.
 from __future__ import annotations
 
 import copy
+import functools
 import os
 import threading
 import time
@@ -109,9 +112,11 @@ C_FIELDS = ("time", "qpos", "qvel", "act", "ctrl", "qacc_warmstart")
 class Physics:
     """What the backends share: the world, the robot's index arrays, the check settings."""
 
-    def __init__(self, world, collision_checks: int, collision_depth: float, sim_dt: float):
+    def __init__(self, world, collision_checks: int, collision_depth: float, sim_dt: float,
+                 noslip_iterations: int = 0):
         m = world.model
         self.world = world
+        self.noslip_iterations = int(noslip_iterations)
         self.collision_checks, self.collision_depth = collision_checks, collision_depth
         self.dt = float(sim_dt)
         self.arm_qadr = np.asarray(world.arm_qadr)
@@ -185,7 +190,8 @@ class MjxPhysics(Physics):
                             qvel=data.qvel.at[self.arm_vadr].set(0.0),
                             ctrl=data.ctrl.at[self.arm_act].set(q_to)), hit
 
-    def simulate(self, data, starts, targets, grip, active=None):
+    def simulate(self, data, starts, targets, grip, active=None, noslip_from=None):
+        # MJX has no no-slip solver: ``noslip_from`` changes nothing here.
         def body(carry, x):
             d, hit = carry
             q_start, q_target, g = x
@@ -250,14 +256,18 @@ class CPhysics(Physics):
     impl = "c"
 
     def __init__(self, world, collision_checks: int, collision_depth: float, sim_dt: float,
-                 threads: int = 0):
+                 threads: int = 0, noslip_iterations: int = 0):
         from apeg_mjx.camera import pixel_rays
         from apeg_mjx.world import RAY_GEOMGROUP
 
-        super().__init__(world, collision_checks, collision_depth, sim_dt)
+        super().__init__(world, collision_checks, collision_depth, sim_dt, noslip_iterations)
         self.threads = threads or default_threads()
         m = self.cmodel = copy.copy(world.c_model)
         m.opt.timestep = sim_dt
+        # The same model with MuJoCo's no-slip solver on: swapped in (``Batch.set_models``)
+        # for the steps of a simulation from ``noslip_from`` on.
+        self.noslip_model = copy.copy(m)
+        self.noslip_model.opt.noslip_iterations = self.noslip_iterations
         self.data0 = CData(time=jnp.zeros((), jnp.float32),
                            qpos=jnp.asarray(m.qpos0, jnp.float32),
                            qvel=jnp.zeros(m.nv, jnp.float32), act=jnp.zeros(m.na, jnp.float32),
@@ -327,7 +337,7 @@ class CPhysics(Physics):
         views["ctrl"][:, self.arm_act] = q_to
         return self._save(views, lead) + (hit.reshape(lead),)
 
-    def _host_simulate(self, *args):
+    def _host_simulate(self, noslip_from, *args):
         from mujoco.batch import SimulationError
 
         fields = dict(zip(C_FIELDS, args[:6]))
@@ -342,9 +352,13 @@ class CPhysics(Physics):
         trace = None
         if self.qpos_trace is not None and len(ids):
             trace = np.empty((len(ids), steps, qpos.shape[1]))
+        if noslip_from is None or not self.noslip_iterations:
+            noslip_from = steps
         for t in range(steps):
             if not len(ids):
                 break
+            if t == noslip_from:
+                b.set_models(self.noslip_model)
             qpos[np.ix_(ids, self.arm_qadr)] = starts[ids, t]
             qvel[np.ix_(ids, self.arm_vadr)] = (targets[ids, t] - starts[ids, t]) / self.dt
             ctrl[np.ix_(ids, self.arm_act)] = targets[ids, t]
@@ -361,6 +375,8 @@ class CPhysics(Physics):
             if trace is not None:
                 trace[:, t] = qpos[traced]
         held[ids] = self._held(sens[ids])  # at the last step
+        if noslip_from < steps:
+            b.set_models(None)
         if trace is not None:
             self.qpos_trace.append((n, traced, trace))
         out = self._save(views, lead)
@@ -417,10 +433,11 @@ class CPhysics(Physics):
                          jnp.asarray(q_from, jnp.float32), jnp.asarray(q_to, jnp.float32))
         return CData(*res[:6]), res[6]
 
-    def simulate(self, data, starts, targets, grip, active=None):
+    def simulate(self, data, starts, targets, grip, active=None, noslip_from=None):
         active = jnp.array(True) if active is None else jnp.asarray(active, bool)
         out = self._state_spec() + (jax.ShapeDtypeStruct((), jnp.bool_),) * 2
-        res = self._call(self._host_simulate, out, *self._args(data),
+        host = functools.partial(self._host_simulate, noslip_from)
+        res = self._call(host, out, *self._args(data),
                          jnp.asarray(starts, jnp.float32), jnp.asarray(targets, jnp.float32),
                          jnp.asarray(grip, jnp.float32), active)
         return CData(*res[:6]), res[6], res[7]
@@ -433,11 +450,12 @@ class CPhysics(Physics):
 
 
 def make_physics(world, impl: str, collision_checks: int, collision_depth: float,
-                 threads: int = 0, sim_dt: float = 0.0) -> Physics:
+                 threads: int = 0, sim_dt: float = 0.0, noslip_iterations: int = 0) -> Physics:
     """The backend ``impl`` ("auto", "c", "jax", "warp") for ``world``, stepping ``sim_dt``
-    seconds (0: the backend's ``DEFAULT_SIM_DT``)."""
+    seconds (0: the backend's ``DEFAULT_SIM_DT``); ``noslip_iterations`` of MuJoCo's no-slip
+    solver where a simulation asks for it (``c`` only: MJX has no no-slip solver)."""
     impl = resolve_impl(impl)
     dt = sim_dt or DEFAULT_SIM_DT[impl]
     if impl == "c":
-        return CPhysics(world, collision_checks, collision_depth, dt, threads)
+        return CPhysics(world, collision_checks, collision_depth, dt, threads, noslip_iterations)
     return MjxPhysics(world, collision_checks, collision_depth, dt, impl)
