@@ -1,18 +1,10 @@
 """Ahead-of-time compilation of several jitted programs side by side.
 
-XLA releases the GIL while it compiles (checked on jax 0.10.2: a Python thread keeps running at
-full speed during a compile), so programs of different shapes compile in parallel threads on a
-many-core host. Tracing and lowering are Python and hold the GIL: run concurrently they only
-slow each other down (H100 host, 16 cores, three training iterations of 64 / 256 / 1024 envs
-lowered in three threads: 293 s for the first to finish, against about 100 s for one alone), so
-they run one after another here and only the XLA compiles overlap.
-
-On the 2-core CPU (jax 0.10.2) the full test suite died twice in a row with a segmentation
-fault inside JAX's persistent-cache write (``executable.serialize()``) of a program compiled
-in a pool thread (the other pool thread idle); the same tests run on their own
-passed (also under gdb). With ``workers=1`` nothing runs in another thread: each program is
-compiled (and written to the cache) in the calling thread as soon as it is lowered, which is
-what ``default_workers`` gives on a CPU backend, where parallel compiles gain little anyway.
+XLA releases the GIL while it compiles, so programs of different shapes compile in parallel
+threads on a many-core host; tracing and lowering hold the GIL and run one after another here.
+On a CPU backend ``default_workers`` gives one worker: every program is compiled (and written
+to JAX's persistent cache) in the calling thread, which avoids a crash of the cache write in
+a pool thread (experiments/README.md, "Notes from the code").
 """
 
 from __future__ import annotations

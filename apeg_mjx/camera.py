@@ -14,6 +14,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from apeg_mjx.assets.ur5e_robotiq import CameraConfig
+from apeg_mjx.scene_gen.scene import COLLISION_GROUP
+
+# Camera rays see the table (group 0) and the objects' primitives (COLLISION_GROUP), not the
+# robot (group 4) nor visual meshes (group 2).
+RAY_GEOMGROUP = tuple(int(g in (0, COLLISION_GROUP)) for g in range(6))
 
 
 def pixel_rays(camera: CameraConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -63,7 +68,6 @@ def render_depth_c(world, qpos):
     with the world's qpos set to ``qpos``; world frame, same conventions as ``render_depth``."""
     import mujoco
 
-    from apeg_mjx.world import RAY_GEOMGROUP
 
     m, d = world.model, mujoco.MjData(world.model)
     d.qpos[:] = qpos

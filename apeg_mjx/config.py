@@ -29,26 +29,47 @@ def check_choice(name: str, value, choices) -> None:
         raise ValueError(f"{name}={value!r} is not one of {tuple(choices)}")
 
 
-def add_flags(parser: argparse.ArgumentParser, cls) -> None:
-    """Add one ``--flag`` per field of the dataclass ``cls``."""
+def _shown(value) -> str:
+    """A default as a user types it on the command line."""
+    if isinstance(value, bool):
+        return "on" if value else "off"
+    if isinstance(value, tuple):
+        return " ".join(map(str, value))
+    return repr(value) if value == "" else str(value)
+
+
+def add_flags(parser, cls, title: str | None = None) -> None:
+    """Add one ``--flag`` per field of the dataclass ``cls`` (in an argument group ``title``
+    where given); a field's ``choices`` metadata limits its values (each item's, for tuples)."""
+    if title is not None:
+        parser = parser.add_argument_group(title)
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
         if not f.init:
             continue
         typ = hints[f.name]
         flag = "--" + f.name.replace("_", "-")
-        help_ = f.metadata.get("help", "") + f" (default: {f.default!r})"
+        help_ = f.metadata.get("help", "") + f" (default: {_shown(f.default)})"
+        choices = f.metadata.get("choices")
         if typ is bool:
             parser.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction,
                                 default=f.default, help=help_)
         elif typing.get_origin(typ) is tuple:
             inner = typing.get_args(typ)[0]
             parser.add_argument(flag, dest=f.name, type=inner, nargs="+", default=f.default,
-                                help=help_)
+                                choices=choices, help=help_,
+                                metavar=("{" + ",".join(choices) + "}") if choices else None)
         else:
-            choices = f.metadata.get("choices")
             parser.add_argument(flag, dest=f.name, type=typ, default=f.default, choices=choices,
                                 help=help_)
+
+
+def cli_description(doc: str) -> str:
+    """A module docstring as ``--help`` text: reStructuredText literals (````x````) and table
+    rules (``===``) dropped."""
+    lines = [ln for ln in doc.replace("``", "").splitlines()
+             if not set(ln.strip()) <= {"=", " "} or not ln.strip()]
+    return "\n".join(lines).strip() + "\n"
 
 
 def from_flags(cls, namespace: argparse.Namespace):

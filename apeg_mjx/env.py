@@ -44,7 +44,7 @@ from apeg_mjx.assets import ur5e_robotiq as robot
 from apeg_mjx.camera import add_depth_noise
 from apeg_mjx.config import check_choice, check_range, field
 from apeg_mjx.ik import make_jax_ik
-from apeg_mjx.physics import IMPLS, make_physics
+from apeg_mjx.physics import IMPLS, check_impl, make_physics
 from apeg_mjx.world import World, initial_qpos
 
 SUCCESS, FAILURE, INFEASIBLE, NO_GRASP = 0, 1, 2, 3
@@ -87,15 +87,13 @@ class EnvConfig:
     collision_checks: int = field(8, "waypoints checked on each kinematic move")
     collision_depth: float = field(0.002, "penetration that counts as a collision, m")
     via_start: bool = field(True, "reach each grasp from the episode's start joints (the IK "
-                            "seed, and a via point of the move from the view); the direct "
-                            "route left 0.25 of the picks infeasible, this 0.08 "
-                            "(experiments/infeasible_by_view.py)")
+                            "seed, and a via point of the move from the view): fewer "
+                            "infeasible picks from low views")
     render_chunks: int = field(8, "pixel blocks a depth image is cast in, one after another "
-                               "(the same image): more blocks, less memory (about 1/k of the "
-                               "ray temporaries); 8 rendered 1.8x faster than 1 on a 2-core CPU")
+                               "(the same image; MJX backends): more blocks, less memory")
 
     def __post_init__(self):
-        check_choice("EnvConfig.impl", self.impl, IMPLS)
+        check_impl("EnvConfig.impl", self.impl)
         check_range("EnvConfig.threads", self.threads, 0, 4096)
         if self.sim_dt:
             check_range("EnvConfig.sim_dt", self.sim_dt, 0.0005, 0.01)
@@ -149,7 +147,8 @@ class GraspEnv:
     def __init__(self, world: World, bank_qpos: np.ndarray, bank_targets: np.ndarray,
                  cfg: EnvConfig = EnvConfig()):
         if bank_qpos.ndim != 2 or bank_qpos.shape[1] != world.model.nq:
-            raise ValueError(f"bank_qpos has shape {bank_qpos.shape}, expected (B, {world.model.nq})")
+            raise ValueError(f"bank_qpos has shape {bank_qpos.shape}, expected "
+                             f"(B, {world.model.nq})")
         if bank_targets.shape != (bank_qpos.shape[0], world.num_objects):
             raise ValueError(f"bank_targets has shape {bank_targets.shape}, expected "
                              f"({bank_qpos.shape[0]}, {world.num_objects})")

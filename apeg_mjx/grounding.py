@@ -77,11 +77,8 @@ def grasp_regions(points, valid, seg_flat, object_scores, num_objects: int,
        how a blocked or hidden target is reached.
     Returns (object index (3,), -1 where there is none; masks (3, P) of their valid points;
     tiers (3,)).
-    Without them a target boxed in by its neighbours gave "no grasp" at every cycle while the
-    scene never changed: in the H200 run of experiments/results/eval_h200_moderate_c85d748,
-    moderate case 0 ("Grasp a green": an apple among neighbours, a free banana) lost 290 of 297
-    attempts so, and case 6 232 of 261 to a wrench seen by 8 points beside a tape roll seen by
-    166 (equally relevant objects were then ranked by index, not by what is visible).
+    Regions 1 and 2 keep an episode moving where the target alone gives no grasp: a scene that
+    no grasp changes is never revealed.
     """
     seen = _visible_counts(valid, seg_flat, num_objects)
     scores = jnp.asarray(object_scores)

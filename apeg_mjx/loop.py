@@ -1,4 +1,4 @@
-"""The closed loop of one env (DESIGN.md, "The closed loop"), shared by ``train`` and ``eval``.
+"""The closed loop of one env (Sec. III of the paper), shared by ``train`` and ``eval``.
 
 One grasp-observe cycle: the env's observation (depth + segmentation at the current view) ->
 grounding heatmap -> volumes and the next best view (``perception``) -> the top-ranked object's

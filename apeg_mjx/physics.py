@@ -6,12 +6,13 @@ envs), with the same meaning:
 - ``data0``: the state template; ``forward(d)``: derived quantities at ``d``'s state;
 - ``kinematic_move(d, q_from, q_to, check)``: the arm placed at ``q_to``, and whether the
   straight joint path hit the scene at ``collision_checks`` waypoints (``check``);
-- ``simulate(d, starts, targets, grip, active, noslip_from)``: the kinematically driven arm (per physics
-  step its joints start at ``starts[t]`` and move at the velocity that reaches ``targets[t]``),
-  the gripper control ``grip[t]`` and contact physics for every object; returns the state,
-  whether the robot hit the scene (an arm link touching anything, or any robot geom touching
-  the table, deeper than ``collision_depth``) on any step, and whether at the last step both
-  pads touch a scene geom (``held``: what is lifted is pinched, not riding on the gripper);
+- ``simulate(d, starts, targets, grip, active, noslip_from)``: the kinematically driven arm (per
+  physics step its joints start at ``starts[t]`` and move at the velocity that reaches
+  ``targets[t]``), the gripper control ``grip[t]`` and contact physics for every object;
+  returns the state, whether the robot hit the scene (an arm link touching anything, or any
+  robot geom touching the table, deeper than ``collision_depth``) on any step, and whether at
+  the last step both pads touch a scene geom (``held``: what is lifted is pinched, not riding
+  on the gripper);
   ``noslip_from`` (a Python int, or None): from this step on MuJoCo's no-slip solver runs
   ``noslip_iterations`` (``c`` only; MJX has no no-slip solver and ignores it);
 - ``render(d)``: the wrist camera's depth (z-depth, m, 0 = no return) and segmentation (object
@@ -31,6 +32,7 @@ from __future__ import annotations
 
 import copy
 import functools
+import importlib.util
 import os
 import threading
 import time
@@ -43,7 +45,8 @@ from flax import struct
 
 from apeg_mjx.assets import ur5e_robotiq as robot
 
-IMPLS = ("auto", "c", "jax", "warp")
+# "warp" is offered only where warp-lang imports (mujoco-mjx's "warp" extra).
+IMPLS = ("auto", "c", "jax") + (("warp",) if importlib.util.find_spec("warp") else ())
 # What ``impl="auto"`` picks, by JAX's default backend (experiments/bench_backends.py).
 AUTO_IMPL = {"cpu": "c", "gpu": "c", "cuda": "c", "tpu": "jax"}
 # Each backend's physics timestep (s) when ``EnvConfig.sim_dt`` is 0: the largest whose grasp
@@ -52,18 +55,20 @@ AUTO_IMPL = {"cpu": "c", "gpu": "c", "cuda": "c", "tpu": "jax"}
 DEFAULT_SIM_DT = {"c": 0.004, "jax": 0.002, "warp": 0.002}
 
 
+def check_impl(name: str, impl: str) -> None:
+    """A ``ValueError`` naming ``name`` unless ``impl`` is a backend offered here."""
+    if impl == "warp" and impl not in IMPLS:
+        raise ValueError(f"{name}='warp' needs the warp-lang package (mujoco-mjx's 'warp' "
+                         "extra), which is not installed here; use 'c' or 'jax'")
+    if impl not in IMPLS:
+        raise ValueError(f"{name}={impl!r} is not one of {IMPLS}")
+
+
 def resolve_impl(impl: str) -> str:
     """The concrete backend for ``impl`` ("auto": by JAX's default device, ``AUTO_IMPL``)."""
-    if impl not in IMPLS:
-        raise ValueError(f"EnvConfig.impl={impl!r} is not one of {IMPLS}")
+    check_impl("EnvConfig.impl", impl)
     if impl == "auto":
         return AUTO_IMPL.get(jax.default_backend(), "c")
-    if impl == "warp":
-        import importlib.util
-
-        if importlib.util.find_spec("warp") is None:
-            raise ValueError("EnvConfig.impl='warp' needs the warp-lang package (mujoco-mjx's "
-                             "'warp' extra), which is not installed here; use impl='c' or 'jax'")
     return impl
 
 
@@ -207,8 +212,7 @@ class MjxPhysics(Physics):
     def render(self, data, chunks: int = 1):
         from mujoco import mjx
 
-        from apeg_mjx.camera import render_depth
-        from apeg_mjx.world import RAY_GEOMGROUP
+        from apeg_mjx.camera import RAY_GEOMGROUP, render_depth
 
         w = self.world
         d = mjx.camlight(self.mx, mjx.kinematics(self.mx, data))
@@ -257,8 +261,7 @@ class CPhysics(Physics):
 
     def __init__(self, world, collision_checks: int, collision_depth: float, sim_dt: float,
                  threads: int = 0, noslip_iterations: int = 0):
-        from apeg_mjx.camera import pixel_rays
-        from apeg_mjx.world import RAY_GEOMGROUP
+        from apeg_mjx.camera import RAY_GEOMGROUP, pixel_rays
 
         super().__init__(world, collision_checks, collision_depth, sim_dt, noslip_iterations)
         self.threads = threads or default_threads()

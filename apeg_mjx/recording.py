@@ -21,7 +21,7 @@ import numpy as np
 
 from apeg_mjx import raycast
 from apeg_mjx.env import OUTCOME_NAMES
-from apeg_mjx.eval import METHODS
+from apeg_mjx.methods import METHODS
 
 
 class Recorder:
@@ -86,7 +86,8 @@ class Recorder:
             s = sem[show]
             self.rec.log(f"{base}/volumes/semantic", rr.Points3D(
                 centres[show], radii=0.004,
-                colors=np.stack([255 * s, 120 * np.ones_like(s), 255 * (1 - s)], -1).astype(np.uint8)))
+                colors=np.stack([255 * s, 120 * np.ones_like(s), 255 * (1 - s)],
+                                -1).astype(np.uint8)))
             g = np.asarray(gains, float)
             gn = g / max(g.max(), 1e-9)
             self.rec.log(f"{base}/views", rr.Points3D(view_pos, radii=0.012, colors=np.stack(
@@ -101,11 +102,12 @@ class Recorder:
                 conf = np.asarray(p.score)[m]
                 self.rec.log(f"{base}/grasps", rr.Arrows3D(
                     origins=tip - 0.06 * app, vectors=0.06 * app,
-                    colors=np.stack([40 * np.ones_like(conf), 80 + 175 * conf, 40 * np.ones_like(conf)],
-                                    -1).astype(np.uint8)))
+                    colors=np.stack([40 * np.ones_like(conf), 80 + 175 * conf,
+                                     40 * np.ones_like(conf)], -1).astype(np.uint8)))
             q = np.asarray(jax.device_get(one.data.qpos))
             xpos = _body_positions(model, q)  # MuJoCo C kinematics: any physics backend
-            self.rec.log(f"{base}/robot", rr.LineStrips3D([xpos[robot_bodies]], colors=[200, 200, 200]))
+            self.rec.log(f"{base}/robot", rr.LineStrips3D([xpos[robot_bodies]],
+                                                          colors=[200, 200, 200]))
             obj = np.stack([q[a:a + 3] for a in runner.loop.env.world.object_qadr])
             on_table = np.linalg.norm(obj[:, :2], axis=1) < 1.0
             self.rec.log(f"{base}/objects", rr.Points3D(

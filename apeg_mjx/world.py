@@ -14,21 +14,11 @@ import numpy as np
 
 from apeg_mjx.assets import ur5e_robotiq as robot
 from apeg_mjx.scene_gen.catalog import Catalog, builtin_catalog
-from apeg_mjx.scene_gen.scene import COLLISION_GROUP, Scene, body_name, build_spec
+from apeg_mjx.scene_gen.scene import Scene, body_name, build_spec
 
-# Camera rays see the table (group 0) and the objects' primitives (COLLISION_GROUP), not the
-# robot (group 4) nor visual meshes (group 2).
-RAY_GEOMGROUP = tuple(int(g in (0, COLLISION_GROUP)) for g in range(6))
-
-
-# The MJX constraint solver's budget per physics step. Under vmap the Newton solver iterates
-# until the slowest env of the batch converges, and each iteration runs every line-search step
-# (a scan whose skipped steps still compute), so with MuJoCo's defaults (100, 50), sized for one
-# accurate float64 C simulation, one env whose contacts do not converge (float32 rarely meets
-# the 1e-8 tolerance in deep contact) makes every step of the whole batch cost 100 x 50
-# line-search evaluations: a quick CPU evaluation cycle then ran for over 25 minutes instead of
-# about one. (10, 6) bounds that at 60; on the isolated-object grasps of
-# experiments/bench_solver.py it lifts the same objects as (100, 50) (README, Benchmarks).
+# The MJX constraint solver's budget per physics step (Newton iterations, line-search steps):
+# under vmap every env pays the slowest one's, so it is bounded well below MuJoCo's (100, 50);
+# experiments/bench_solver.py checks the isolated-object grasps lift the same objects.
 SOLVER_ITERATIONS = 10
 LS_ITERATIONS = 6
 

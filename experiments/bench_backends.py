@@ -112,7 +112,7 @@ def main(argv=None):
     p.add_argument("--reps", type=int, default=3)
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
-    from apeg_mjx.eval import load_cases
+    from apeg_mjx.cases import load_cases
 
     console.print(f"jax {jax.__version__} {jax.devices()}, mujoco {mujoco.__version__}, "
                   f"{default_threads()} CPU threads, {platform.platform()}")

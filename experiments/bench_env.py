@@ -38,11 +38,12 @@ from rich.table import Table
 
 from apeg_mjx.aot import compile_concurrently, memory_gib, peak_gib
 from apeg_mjx.assets import ur5e_robotiq as robot
+from apeg_mjx.camera import RAY_GEOMGROUP
 from apeg_mjx.env import EnvConfig, GraspAction, GraspEnv, scene_bank
 from apeg_mjx.ik import MinkIK, look_at
 from apeg_mjx.io_utils import atomic_write_text
 from apeg_mjx.scene_gen.scene import SceneConfig, generate_scene
-from apeg_mjx.world import RAY_GEOMGROUP, build_world, initial_qpos
+from apeg_mjx.world import build_world, initial_qpos
 
 console = Console(width=int(os.environ.get("COLUMNS", 160)))
 

@@ -113,7 +113,8 @@ def main(argv=None):
         t.add_column(c, justify="right")
     for r in rows:
         t.add_row(str(r["batch"]), f"{r['compile_s']:.1f}", f"{r['call_s']:.4f}",
-                  f"{r['per_env_step_s']:.2e}", f"{PAPER_SECONDS / r['per_env_step_s']:.0f}x faster",
+                  f"{r['per_env_step_s']:.2e}",
+                  f"{PAPER_SECONDS / r['per_env_step_s']:.0f}x faster",
                   "-" if ref_s is None else f"{ref_s / r['per_env_step_s']:.0f}x faster")
     console.print(t)
     if ref_s is not None:

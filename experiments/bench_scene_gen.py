@@ -171,7 +171,8 @@ def bench_coacd(limit: int | None) -> dict:
     for m in models:
         rows.append(bench_coacd_model(m))
         r = rows[-1]
-        console.log(f"coacd {r['name']}: cold {r['cold_s']:.2f} s, cached {1e3 * r['cached_s']:.2f} ms")
+        console.log(f"coacd {r['name']}: cold {r['cold_s']:.2f} s, "
+                    f"cached {1e3 * r['cached_s']:.2f} ms")
     cold = sum(r["cold_s"] for r in rows)
     cached = sum(r["cached_s"] for r in rows)
     return {"models": rows, "total_cold_s": cold, "total_cached_s": cached,
@@ -254,8 +255,9 @@ def print_mjx(res: dict, num_envs: int) -> None:
                 "batched step ms", "env-steps/s", "C step ms", "C steps/s", "MJX/C per env-step"):
         table.add_column(col, justify="right")
     for n, r in res.items():
-        table.add_row(str(r["objects"]), str(r["max_geom_pairs"] or "none"), str(r["ngeom"]), str(r["ncon_c"]), f"{r['put_model_s']:.3f}",
-                      f"{r['first_call_s']:.1f}", f"{1e3 * r['batched_step_s']:.2f}",
+        table.add_row(str(r["objects"]), str(r["max_geom_pairs"] or "none"), str(r["ngeom"]),
+                      str(r["ncon_c"]), f"{r['put_model_s']:.3f}", f"{r['first_call_s']:.1f}",
+                      f"{1e3 * r['batched_step_s']:.2f}",
                       f"{r['env_steps_per_s']:.1f}", f"{1e3 * r['c_step_s']:.3f}",
                       f"{1 / r['c_step_s']:.0f}", f"{r['mjx_over_c_per_env_step']:.1f}x")
     console.print(table)
@@ -276,7 +278,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--num-envs", type=int, default=2, help="MJX batch size (default 2)")
     p.add_argument("--max-geom-pairs", type=int, nargs="+", default=[0, 64],
                    help="MJX broadphase limits to compare, 0 = unlimited (default 0 64)")
-    p.add_argument("--bank", type=int, default=40, help="scenes in the scene-bank timing (0 = skip)")
+    p.add_argument("--bank", type=int, default=40,
+                   help="scenes in the scene-bank timing (0 = skip)")
     p.add_argument("--bank-objects", type=int, default=10, help="objects per bank scene")
     p.add_argument("--bank-workers", type=int, default=0, help="processes (0 = one per core)")
     p.add_argument("--json", default=None, metavar="PATH", help="also write the results as JSON")

@@ -21,7 +21,7 @@ from rich.console import Console
 from rich.table import Table
 
 from apeg_mjx.io_utils import write_benchmark_json
-from apeg_mjx.train import TRAIN, Trainer, TrainConfig
+from apeg_mjx.train import TRAIN, TrainConfig, Trainer
 
 console = Console(width=int(os.environ.get("COLUMNS", 160)))
 

@@ -4,9 +4,9 @@ far sharding over several devices scales.
 For each (devices, num_envs): the compiled training iteration (``Trainer.iterate``: every env's
 grasp-observe cycle, replay insert, SAC updates) timed over ``--reps`` iterations after a first
 one (timed apart: it is the warm-up iteration). All runs' programs are compiled first, ahead of
-time and ``--compile-workers`` at a time, then executed one by one. Printed: env-steps/s (= grasp cycles/s), its ratio to the first row's
-per-env rate scaled to the batch (1.0 = linear scaling), and for several devices the scaling
-efficiency against one device at the same per-device batch.
+time and ``--compile-workers`` at a time, then executed one by one. Printed: env-steps/s (= grasp
+cycles/s), its ratio to the first row's per-env rate scaled to the batch (1.0 = linear scaling),
+and for several devices the scaling efficiency against one device at the same per-device batch.
 
     python experiments/bench_train.py --num-envs 2 4                      # CPU
     python experiments/bench_train.py --num-envs 64 256 1024 2048         # one GPU
@@ -27,7 +27,7 @@ from rich.table import Table
 from apeg_mjx.aot import compile_concurrently, memory_gib
 from apeg_mjx.io_utils import enable_jax_cache, write_benchmark_json
 from apeg_mjx.sharding import make_mesh
-from apeg_mjx.train import TRAIN, Trainer, TrainConfig
+from apeg_mjx.train import TRAIN, TrainConfig, Trainer
 
 console = Console(width=int(os.environ.get("COLUMNS", 160)))
 

@@ -22,9 +22,11 @@ import time
 from rich.console import Console
 from rich.table import Table
 
+from apeg_mjx.cases import LEVELS, load_cases
 from apeg_mjx.diagnosis import COLUMNS, Breakdown, check_sums, grasp_success_rate
-from apeg_mjx.eval import LEVELS, METHODS, EvalConfig, LevelRunner, load_cases, run_level
 from apeg_mjx.io_utils import atomic_write_text
+from apeg_mjx.methods import METHODS
+from apeg_mjx.protocol import EvalConfig, LevelRunner, run_level
 
 console = Console(width=int(os.environ.get("COLUMNS", 160)))
 

@@ -6,7 +6,8 @@ loop jits: ``grounding.grasp_regions`` (target, another matching object, the nei
 most points near the target) and ``grasping.best_region``. Printed per case: each region's
 object and visible points, the valid candidates of the target region alone (all the loop tried
 before the fallbacks existed, then with ties between matching objects broken by index: an empty
-one is a "no grasp" at that cycle) and of the chosen region. No physics: whether the grasps succeed is what ``python -m apeg_mjx.eval`` measures.
+one is a "no grasp" at that cycle) and of the chosen region. No physics: whether the grasps
+succeed is what ``python -m apeg_mjx.eval`` measures.
 
     python experiments/grasp_regions.py --levels moderate severe \
         --json experiments/results/grasp_regions_cases.json
@@ -28,12 +29,12 @@ from rich.table import Table
 
 from apeg_mjx import raycast
 from apeg_mjx.camera import render_depth_c
-from apeg_mjx.eval import LEVELS, load_cases
+from apeg_mjx.cases import LEVELS, load_cases
 from apeg_mjx.grasping import GraspConfig, best_region, generate_grasps
 from apeg_mjx.grounding import MetadataGrounder, grasp_regions
 from apeg_mjx.io_utils import atomic_write_text
 from apeg_mjx.loop import LoopConfig
-from apeg_mjx.scene_gen.scene import target_occlusion
+from apeg_mjx.scene_gen.occlusion import target_occlusion
 from apeg_mjx.views import ViewConfig, view_table
 from apeg_mjx.world import build_world, initial_qpos
 

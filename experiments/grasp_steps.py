@@ -110,7 +110,7 @@ def main(argv=None):
     p.add_argument("--threads", type=int, default=0, help="c backend threads (0 = all)")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
-    from apeg_mjx.eval import load_cases
+    from apeg_mjx.cases import load_cases
 
     scenes = load_cases("experiments/cases/moderate")
     world, case, act, _ = fixed_grasps(scenes, args.per_case)

@@ -30,9 +30,9 @@ from rich.console import Console
 from rich.table import Table
 
 from apeg_mjx.assets.ur5e_robotiq import GripperConfig
+from apeg_mjx.cases import LEVELS, load_cases
 from apeg_mjx.diagnosis import FAILURE_CLASSES, SUCCESS_CLASSES, GraspDiagnosis, GraspTrace
 from apeg_mjx.env import FAILURE, INFEASIBLE, SUCCESS, EnvConfig
-from apeg_mjx.eval import LEVELS, load_cases
 from apeg_mjx.io_utils import atomic_write_text
 from apeg_mjx.loop import ClosedLoop
 from apeg_mjx.world import build_world

@@ -41,23 +41,24 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+from grasp_regions import propose_at, propose_cloud  # experiments/: the same jitted proposal
 from rich.console import Console
 from rich.table import Table
 
-from apeg_mjx.assets import ur5e_robotiq as robot
-from apeg_mjx.env import EnvConfig
-from apeg_mjx.physics import robot_geom_masks
 from apeg_mjx import raycast
+from apeg_mjx.assets import ur5e_robotiq as robot
 from apeg_mjx.camera import render_depth_c
-from apeg_mjx.eval import LEVELS, load_cases, scan_views
+from apeg_mjx.cases import LEVELS, load_cases
+from apeg_mjx.env import EnvConfig
 from apeg_mjx.grasping import GraspConfig
 from apeg_mjx.grounding import MetadataGrounder
 from apeg_mjx.ik import make_jax_ik
 from apeg_mjx.io_utils import atomic_write_text
 from apeg_mjx.loop import LoopConfig
+from apeg_mjx.methods import scan_views
+from apeg_mjx.physics import robot_geom_masks
 from apeg_mjx.views import ViewConfig, view_table
 from apeg_mjx.world import build_world, initial_qpos
-from grasp_regions import propose_at, propose_cloud  # experiments/: the same jitted proposal
 
 console = Console(width=int(os.environ.get("COLUMNS", 160)))
 
@@ -137,7 +138,7 @@ SCAN_NORMALS = ("start view alone", "scan, mean camera", "scan, per-point camera
 
 def scan_rows(scene, ik, cfg: EnvConfig, radius: float, views) -> list[dict]:
     """The scan6 baseline's first proposal (``ClosedLoop.propose_scan``: the clouds of the
-    ``eval.scan_views`` fused), its normals turned toward the scan cameras' mean position (as
+    ``methods.scan_views`` fused), its normals turned toward the scan cameras' mean position (as
     the loop does) or toward the camera that saw each point, beside the start view's own
     proposal; each most confident candidate checked as ``GraspEnv.step`` executes it."""
     world = build_world(scene)

@@ -21,9 +21,10 @@ import jax
 import numpy as np
 from rich.console import Console
 
+from apeg_mjx.cases import LEVELS, load_cases
 from apeg_mjx.env import OUTCOME_NAMES
-from apeg_mjx.eval import (LEVELS, METHOD_INDEX, METHODS, EvalConfig, LevelRunner, episode_ids,
-                           load_cases)
+from apeg_mjx.methods import METHOD_INDEX, METHODS
+from apeg_mjx.protocol import EvalConfig, LevelRunner, episode_ids
 from apeg_mjx.sharding import put
 
 console = Console(width=int(os.environ.get("COLUMNS", 160)))

@@ -3,10 +3,11 @@
 import os
 import pathlib
 
+import pytest  # noqa: E402
+
 # Before JAX starts its CPU client: the package sets the CPU thread pool size (its __init__
 # explains the deadlock that avoids).
 import apeg_mjx  # noqa: E402,F401
-import pytest  # noqa: E402
 
 # JAX's persistent compilation cache: MJX compiles take 15-60 s on a CPU; reuse them across runs.
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",

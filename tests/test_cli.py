@@ -39,3 +39,27 @@ def test_bad_instruction_lists_keywords_and_writes_nothing(tmp_path):
 def test_bad_flag_value_is_named(tmp_path):
     r = _run("--objects", "0", "--out", str(tmp_path))
     assert r.returncode == 2 and "SceneConfig.objects=0" in r.stderr
+
+
+def test_help_texts_read_cleanly():
+    """--help of the three commands: no reStructuredText literals, no tuple reprs or build-
+    machine paths as defaults, flag groups named for people, every flag with a help text, and
+    no backend offered that cannot run here."""
+    import importlib
+    import importlib.util
+    import re
+
+    for module in ("apeg_mjx.eval", "apeg_mjx.train", "apeg_mjx.scene_gen"):
+        r = subprocess.run([sys.executable, "-m", module, "--help"], capture_output=True,
+                           text=True, env={"COLUMNS": "200", "PATH": ""})
+        assert r.returncode == 0, (module, r.stderr)
+        text = r.stdout
+        assert "``" not in text and "====" not in text, module
+        assert "(default: (" not in text and "(default: /" not in text, module
+        assert not re.search(r"^\w+Config:$", text, re.M), module
+        parser = importlib.import_module(
+            module + (".__main__" if module.endswith("scene_gen") else ""))._parser()
+        bare = [a.option_strings for a in parser._actions if not a.help]
+        assert not bare, f"{module}: flags without help: {bare}"
+        if importlib.util.find_spec("warp") is None:
+            assert "warp}" not in text and ",warp" not in text, module

@@ -9,8 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from apeg_mjx.diagnosis import (COLUMNS, FAILURE_CLASSES, SUCCESS_CLASSES, GraspDiagnosis,
-                                GraspTrace)
+from apeg_mjx.diagnosis import COLUMNS, FAILURE_CLASSES, SUCCESS_CLASSES, GraspDiagnosis, GraspTrace
 from apeg_mjx.env import FAILURE, SUCCESS
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -81,7 +80,7 @@ def test_breakdown_classes_add_up_to_the_evaluations_grasps(tmp_path):
     """grasp_failures.py on 2 small cases: every executed grasp gets one class, failures and
     successes add up, and (inside the script) the successes and grasps equal eval's own
     episode metrics of the same run."""
-    from apeg_mjx.eval import make_cases
+    from apeg_mjx.cases import make_cases
 
     make_cases(tmp_path / "cases" / "moderate", "moderate", 2, seed=3, objects=6)
     script = _load_script("grasp_failures")

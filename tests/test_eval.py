@@ -6,7 +6,10 @@ import csv
 import pytest
 
 from apeg_mjx.env import FAILURE, INFEASIBLE, NO_GRASP, SUCCESS
-from apeg_mjx.eval import METHODS, EvalConfig, episode_metrics, main, run, summarize
+from apeg_mjx.eval import main, run
+from apeg_mjx.methods import METHODS
+from apeg_mjx.metrics import episode_metrics, summarize
+from apeg_mjx.protocol import EvalConfig
 
 
 def test_episode_metrics_match_a_hand_made_log():
@@ -120,7 +123,7 @@ def test_episode_keys_depend_on_the_episode_alone():
     import jax
     import numpy as np
 
-    from apeg_mjx.eval import episode_ids, episode_keys
+    from apeg_mjx.protocol import episode_ids, episode_keys
 
     grid = np.array([(r, m, c) for r in range(5) for m in range(len(METHODS)) for c in range(10)])
     ids = episode_ids(grid[:, 0], grid[:, 1], grid[:, 2], 10)
@@ -132,15 +135,19 @@ def test_episode_keys_depend_on_the_episode_alone():
 
 
 def test_bad_flags_are_clear_errors(capsys, tmp_path):
-    assert main(["--methods", "apeg", "magic"]) == 2
-    assert "'magic' is not one of" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        main(["--methods", "apeg", "magic"])
+    assert e.value.code == 2
+    assert "argument --methods: invalid choice: 'magic'" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="EvalConfig.methods: 'magic' is not one of"):
+        EvalConfig(methods=("apeg", "magic"))
     assert main(["--cases", "/nonexistent", "--levels", "moderate", "--out", "/tmp/x"]) == 2
     assert "no case files" in capsys.readouterr().err
     assert main(["--time-limit", "-1"]) == 2
     assert "EvalConfig.time_limit" in capsys.readouterr().err
     bad = tmp_path / "policy.msgpack"
     bad.write_bytes(b"not a checkpoint")
-    from apeg_mjx.eval import load_policy
+    from apeg_mjx.protocol import load_policy
 
     with pytest.raises(ValueError, match="policy.msgpack is not an actor checkpoint"):
         load_policy(str(bad), {"params": {}})

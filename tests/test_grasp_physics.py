@@ -1,9 +1,10 @@
 """The grasp module's top-scored candidate, executed in MJX physics, on isolated objects.
 
-On each physics backend (MuJoCo C and MJX). The real pipeline: the env renders the start view, ``ClosedLoop.propose`` grounds, crops the
-target's cloud and generates candidates, the most confident one is executed. 10 settled random
-poses each of a 4 cm box and a 66 mm soda can (lying on its side); at least 90 % must be
-lifted, and no candidate may exceed the stroke or collide with the observed cloud.
+On each physics backend (MuJoCo C and MJX). The real pipeline: the env renders the start view,
+``ClosedLoop.propose`` grounds, crops the target's cloud and generates candidates, the most
+confident one is executed. 10 settled random poses each of a 4 cm box and a 66 mm soda can (lying
+on its side); at least 90 % must be lifted, and no candidate may exceed the stroke or collide
+with the observed cloud.
 """
 
 import jax

@@ -3,10 +3,10 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+from test_raycast import _observe
 
 from apeg_mjx import grasping
 from apeg_mjx.assets.ur5e_robotiq import FINGER_STROKE
-from test_raycast import _observe
 
 GEN = jax.jit(lambda p, rm, v, c: grasping.generate_grasps(p, rm, v, c))
 

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from apeg_mjx.assets.ur5e_robotiq import CameraConfig
-from apeg_mjx.eval import scan_views
+from apeg_mjx.methods import scan_views
 from apeg_mjx.scene_gen.scene import isolated_scenes
 
 

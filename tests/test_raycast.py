@@ -1,15 +1,16 @@
-"""Occlusion / semantic volumes and view gains against a numpy loop reference and analytic scenes."""
+"""Occlusion / semantic volumes and view gains against a numpy loop reference and analytic
+scenes."""
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from raycast_reference import gain as ref_gain
+from raycast_reference import volumes as ref_volumes
 
 from apeg_mjx import raycast
 from apeg_mjx.ik import look_at
-from raycast_reference import gain as ref_gain
-from raycast_reference import volumes as ref_volumes
 
 GRID = raycast.GridConfig()
 

@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 
 from apeg_mjx.assets import ur5e_robotiq as robot
+from apeg_mjx.camera import RAY_GEOMGROUP
 from apeg_mjx.ik import POS_TOL, ROT_TOL, MinkIK, look_at, make_jax_ik, rotation_angle
 from apeg_mjx.scene_gen.scene import Scene
-from apeg_mjx.world import RAY_GEOMGROUP, build_world, initial_qpos
+from apeg_mjx.world import build_world, initial_qpos
 
 TOP_DOWN = np.array([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]])  # columns: x, closing y, approach z
 

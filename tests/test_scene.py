@@ -8,9 +8,16 @@ import pytest
 
 from apeg_mjx.scene_gen import language
 from apeg_mjx.scene_gen.case_file import CaseFileError, format_case, read_case, write_case
-from apeg_mjx.scene_gen.scene import (PENETRATION_TOLERANCE, SceneConfig, SceneGenerationError,
-                                      build_spec, generate_scene, scene_set, scene_xml,
-                                      target_occlusion)
+from apeg_mjx.scene_gen.occlusion import target_occlusion
+from apeg_mjx.scene_gen.scene import (
+    PENETRATION_TOLERANCE,
+    SceneConfig,
+    SceneGenerationError,
+    build_spec,
+    generate_scene,
+    scene_set,
+    scene_xml,
+)
 
 REST_DISPLACEMENT = 0.005  # m: a settled object moves less than this in the next 0.5 s
 

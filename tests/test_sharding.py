@@ -21,7 +21,6 @@ import numpy as np
 import pytest
 
 import apeg_mjx.train as train_module
-
 from apeg_mjx.sharding import DistConfig, make_mesh
 from apeg_mjx.train import TrainConfig, run
 
@@ -59,7 +58,8 @@ def eval_start(case_dir: pathlib.Path, devices: int) -> dict:
     """The first proposals of EVAL_CASES quick episodes (APeG's view choice, the grasp
     candidates, the policy's pick) with the episode batch over ``devices``, padded as
     ``run_level`` pads it."""
-    from apeg_mjx.eval import QUICK_LEVELS, EvalConfig, LevelRunner, make_cases
+    from apeg_mjx.cases import QUICK_LEVELS, make_cases
+    from apeg_mjx.protocol import EvalConfig, LevelRunner
     from apeg_mjx.sharding import put
 
     scenes = make_cases(case_dir, "moderate", 2, 0, QUICK_LEVELS["moderate"])

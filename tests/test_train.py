@@ -27,8 +27,8 @@ def test_short_run_trains_and_writes_its_files(straight):
     assert [r["iteration"] for r in rows] == [1, 2, 3]
     for method in ("policy", "policy_sample", "confidence", "random"):
         h = summary["heldout"][method]
-        assert h["episodes"] == 2 and 0 <= h["TSR"] <= 1 and 0 <= h["GSR"] <= 1
-        assert h["AGM"] == 1.0  # 2 objects: one cycle per episode
+        assert h["episodes"] == 2 and 0 <= h["TSR"][0] <= 1 and 0 <= h["GSR"][0] <= 1
+        assert h["AGM"] == (1.0, 0.0)  # 2 objects: one cycle per episode
     for name in (CHECKPOINT, POLICY, METRICS, CURVE, "config.json"):
         assert (out / name).stat().st_size > 0, name
     assert (out / CURVE).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -76,7 +76,7 @@ def test_shared_loop_serves_another_batch_size_and_rejects_other_settings():
     import dataclasses
 
     from apeg_mjx.env import EnvConfig
-    from apeg_mjx.train import Trainer
+    from apeg_mjx.trainer import Trainer
 
     cfg = TrainConfig(**TINY)
     first = Trainer(cfg)
@@ -85,4 +85,4 @@ def test_shared_loop_serves_another_batch_size_and_rejects_other_settings():
     with pytest.raises(ValueError, match="scenes of 2 objects"):
         Trainer(dataclasses.replace(cfg, objects=3), loop=first.loop)
     with pytest.raises(ValueError, match="EnvConfig"):
-        Trainer(cfg, env_cfg=EnvConfig(lift_height=0.2), loop=first.loop)
+        Trainer(cfg, env_cfg=EnvConfig(lift_height=0.12), loop=first.loop)

@@ -60,7 +60,8 @@ def _open_tube():
 
 
 @pytest.mark.parametrize("meshes,entry,message", [
-    ({"bad.obj": b"this is not a mesh\x00\x01"}, _entry("bad.obj", "bad"), "bad.obj.*(unreadable|empty)"),
+    ({"bad.obj": b"this is not a mesh\x00\x01"}, _entry("bad.obj", "bad"),
+     "bad.obj.*(unreadable|empty)"),
     ({"empty.obj": b"# no faces\nv 0 0 0\n"}, _entry("empty.obj", "empty"), "empty.obj.*empty"),
     ({"tube.stl": _open_tube()}, _entry("tube.stl", "tube"), "tube.stl.*not watertight"),
     ({"huge.stl": trimesh.creation.box((2.0, 1.0, 1.0))}, _entry("huge.stl", "huge"),

@@ -112,16 +112,22 @@ class DSAC:
         return AgentState(actor, critic, target, log_alpha, actor_opt, critic_opt, alpha_opt,
                           st.step + 1), info
 
+    @staticmethod
+    def most_confident(obs):
+        """The generator's most confident valid candidate per env (B,): the confidence pick."""
+        return jnp.argmax(jnp.where(obs["mask"], obs["grasp_feat"][..., -1], -jnp.inf), -1)
+
+    def greedy(self, actor, obs):
+        """The policy's most probable valid candidate per env (B,), from actor parameters."""
+        return jnp.argmax(jnp.where(obs["mask"], self.logits(actor, obs), -jnp.inf), -1)
+
     def act(self, st: AgentState, obs, rng, epsilon=0.0, greedy=False):
         """Actions (B,): with probability epsilon the most confident candidate (warm-up),
         otherwise a sample from the policy (its argmax if ``greedy``, a bool that may be
         traced). Masked candidates are never chosen."""
-        logits = self.logits(st.actor, obs)
-        logp = losses.masked_log_softmax(logits, obs["mask"])
+        logp = losses.masked_log_softmax(self.logits(st.actor, obs), obs["mask"])
         r1, r2 = jax.random.split(rng)
-        policy = jnp.where(greedy, jnp.argmax(logp, -1),
+        policy = jnp.where(greedy, self.greedy(st.actor, obs),
                            jax.random.categorical(r1, logp, axis=-1))
-        confidence = jnp.where(obs["mask"], obs["grasp_feat"][..., -1], -jnp.inf)
-        guided = jnp.argmax(confidence, -1)
         explore = jax.random.uniform(r2, policy.shape) < epsilon
-        return jnp.where(explore, guided, policy)
+        return jnp.where(explore, self.most_confident(obs), policy)

@@ -1,7 +1,9 @@
 """python -m apeg_mjx.scene_gen: make a cluttered scene, or list the object catalog.
 
-    python -m apeg_mjx.scene_gen --objects 20 --seed 0 --out DIR   # DIR/scene.xml, case.txt, scene.png
-    python -m apeg_mjx.scene_gen --case DIR/case.txt --out DIR2     # rebuild a scene from a case file
+    python -m apeg_mjx.scene_gen --objects 20 --seed 0 --out DIR   # DIR/scene.xml, case.txt,
+                                                                    # scene.png
+    python -m apeg_mjx.scene_gen --case DIR/case.txt --out DIR2     # rebuild a scene from a
+                                                                    # case file
     python -m apeg_mjx.scene_gen --catalog-json                     # the catalog as JSON
     python -m apeg_mjx.scene_gen --catalog MY_MESHES --objects 10 --out DIR   # a user's meshes
 """
@@ -14,16 +16,18 @@ import pathlib
 import sys
 import time
 
-from apeg_mjx.config import add_flags, from_flags
+from apeg_mjx.config import add_flags, cli_description, from_flags
 
 
 def _parser() -> argparse.ArgumentParser:
     from apeg_mjx.scene_gen.scene import SceneConfig
 
-    p = argparse.ArgumentParser(prog="python -m apeg_mjx.scene_gen", description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m apeg_mjx.scene_gen",
+                                description=cli_description(__doc__),
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     add_flags(p, SceneConfig)
-    p.add_argument("--out", type=pathlib.Path, help="output folder for scene.xml, case.txt, scene.png")
+    p.add_argument("--out", type=pathlib.Path,
+                   help="output folder for scene.xml, case.txt, scene.png")
     p.add_argument("--case", type=pathlib.Path, help="rebuild the scene of this case file")
     p.add_argument("--catalog", type=pathlib.Path, default=None,
                    help="a user mesh folder with catalog.json (default: the built-in catalog)")
@@ -63,13 +67,18 @@ def _build_cache(catalog) -> None:
 
 
 def main(argv=None) -> int:
+    from apeg_mjx.io_utils import atomic_write_text
     from apeg_mjx.scene_gen.case_file import CaseFileError, read_case, write_case
     from apeg_mjx.scene_gen.language import UnknownKeywordError
+    from apeg_mjx.scene_gen.occlusion import target_occlusion
     from apeg_mjx.scene_gen.render import render_png
-    from apeg_mjx.scene_gen.scene import (SceneConfig, SceneGenerationError, generate_scene,
-                                          scene_xml, target_occlusion)
+    from apeg_mjx.scene_gen.scene import (
+        SceneConfig,
+        SceneGenerationError,
+        generate_scene,
+        scene_xml,
+    )
     from apeg_mjx.scene_gen.user_catalog import CatalogError
-    from apeg_mjx.io_utils import atomic_write_text
 
     args = _parser().parse_args(argv)
     try:
@@ -94,7 +103,8 @@ def main(argv=None) -> int:
         write_case(scene, out / "case.txt")
         if not args.no_png:
             render_png(scene, out / "scene.png", catalog)
-    except (CatalogError, CaseFileError, UnknownKeywordError, SceneGenerationError, ValueError) as e:
+    except (CatalogError, CaseFileError, UnknownKeywordError, SceneGenerationError,
+            ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     targets = ", ".join(f"{i} ({scene.object_names[i]})" for i in scene.target_ids)
@@ -103,7 +113,8 @@ def main(argv=None) -> int:
     print(f"target occlusion rate from above (least occluded target): "
           f"{target_occlusion(scene, catalog):.2f}")
     print(f"{'loaded' if args.case else 'generated and settled'} in {t_gen:.1f} s; wrote "
-          f"{out / 'scene.xml'}, {out / 'case.txt'}" + ("" if args.no_png else f", {out / 'scene.png'}"))
+          f"{out / 'scene.xml'}, {out / 'case.txt'}"
+          + ("" if args.no_png else f", {out / 'scene.png'}"))
     return 0
 
 

@@ -9,11 +9,16 @@ import json
 import numpy as np
 import trimesh
 
+from apeg_mjx.io_utils import atomic_write_text
 from apeg_mjx.scene_gen import collision
 from apeg_mjx.scene_gen.catalog import ObjectModel, model_mesh
-from apeg_mjx.io_utils import atomic_write_text
-from apeg_mjx.scene_gen.decompose import (CoacdParams, decompose, find_cached, mesh_key,
-                                          user_cache_dir)
+from apeg_mjx.scene_gen.decompose import (
+    CoacdParams,
+    decompose,
+    find_cached,
+    mesh_key,
+    user_cache_dir,
+)
 
 FIT_VERSION = "1"  # bump when collision.fit_primitives changes: old cached fits are then unused
 

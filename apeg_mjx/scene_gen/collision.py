@@ -1,6 +1,6 @@
 """Collision geometry for MJX: every convex part fitted by one box, capsule or sphere.
 
-Why primitives (facts in DESIGN.md): MJX's JAX backend has no box-cylinder or box-ellipsoid
+Why primitives: MJX's JAX backend has no box-cylinder or box-ellipsoid
 collision, and it compiles one collision function per distinct pair of meshes, so many distinct
 convex-hull meshes mean long compiles and poor batching. Boxes, capsules and spheres collide with
 each other and with the table plane in MJX, group by geom type alone, and their sizes and poses are
@@ -169,7 +169,8 @@ def split_convex(verts: np.ndarray, normal: np.ndarray, origin: np.ndarray
     da, db = d[edges[:, 0]], d[edges[:, 1]]
     crossing = (da * db) < 0
     t = da[crossing] / (da[crossing] - db[crossing])
-    cut = verts[edges[crossing, 0]] + t[:, None] * (verts[edges[crossing, 1]] - verts[edges[crossing, 0]])
+    cut = verts[edges[crossing, 0]] + t[:, None] * (verts[edges[crossing, 1]]
+                                                    - verts[edges[crossing, 0]])
     dp = (pts - origin) @ normal
     return (np.concatenate([pts[dp <= 0], cut]), np.concatenate([pts[dp >= 0], cut]))
 

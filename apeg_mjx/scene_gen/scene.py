@@ -36,11 +36,11 @@ ROUND_CONDIM = 6
 PLACE_TRIES = 100  # random table spots tried when placing an object that keeps leaving
 TABLE_FRICTION = (0.6, 0.005, 0.0001)
 OBJECT_DAMPING = 0.002  # N s/m on each free joint: stops balls rolling for ever on the plane
-COLLISION_GROUP = 3
+COLLISION_GROUP = 3  # primitive collision geoms; visual meshes are group 2, contype 0
 SEVERE_NEAR_TARGET = 0.85  # severe clutter: share of non-targets dropped around the targets
 SEVERE_SPREAD = 0.05  # m, std of their offset from the targets' centre
 SEVERE_COVER = 4  # severe clutter: this many objects right after the targets land on them
-SEVERE_COVER_SPREAD = 0.015  # m, std of those covering objects' offset  # primitive collision geoms; visual meshes are group 2, contype 0
+SEVERE_COVER_SPREAD = 0.015  # m, std of those covering objects' offset
 
 
 class SceneGenerationError(RuntimeError):
@@ -60,7 +60,8 @@ class SceneConfig:
     max_target_fraction: float = field(
         0.25, "sampled keywords match at most this share of the scene's objects (if any does)")
     max_redrops: int = field(6, "rounds of re-dropping objects that left the workspace")
-    settle_seconds: float = field(1.5, "simulated seconds per drop at most, and for the final settle")
+    settle_seconds: float = field(
+        1.5, "simulated seconds per drop at most, and for the final settle")
 
     def __post_init__(self):
         check_range("SceneConfig.objects", self.objects, 1, 80)
@@ -241,7 +242,8 @@ class _Settler:
     def at_rest(self, ids) -> bool:
         for i in ids:
             v = self.data.qvel[self.vadr[i]:self.vadr[i] + 6]
-            if np.linalg.norm(v[:3]) > REST_LINEAR_SPEED or np.linalg.norm(v[3:]) > REST_ANGULAR_SPEED:
+            if (np.linalg.norm(v[:3]) > REST_LINEAR_SPEED
+                    or np.linalg.norm(v[3:]) > REST_ANGULAR_SPEED):
                 return False
         return True
 
@@ -257,7 +259,8 @@ class _Settler:
             if k % check_every == check_every - 1 and k * TIMESTEP > 0.2 and self.at_rest(watch):
                 return
             if not np.all(np.isfinite(self.data.qpos)):
-                raise SceneGenerationError("the settling simulation went unstable (non-finite state)")
+                raise SceneGenerationError(
+                    "the settling simulation went unstable (non-finite state)")
 
     def drop(self, i: int, xy: np.ndarray, height_above_pile: float, rng) -> None:
         z = self.pile_top() + self.radius[i] + height_above_pile
@@ -462,46 +465,3 @@ def isolated_scenes(object_names: tuple[str, ...], seeds: int,
             scenes.append(Scene(f"Give me the {alone.keyword}", alone.keyword, object_names,
                                 poses, (i,)))
     return scenes
-
-
-def target_occlusion(scene: Scene, catalog: Catalog | None = None,
-                     eye=(0.0, 0.0, 0.8), samples_per_target: int = 300) -> float:
-    """Occlusion rate of the instruction's targets seen from ``eye`` (world, m), in [0, 1].
-
-    Surface points of each target (its mesh vertices at the settled pose) are cast at from the
-    eye with ``mj_ray`` over the collision primitives; a point is occluded when another object is
-    hit more than 5 mm before it. A target's rate is its share of occluded points; the scene's is
-    the least occluded target's (one visible target is enough to find one). Points facing away
-    from the eye count as neither.
-    """
-    from apeg_mjx.scene_gen.collision import _quat_to_mat
-
-    catalog = catalog or builtin_catalog()
-    model = build_spec(scene, catalog, visual_meshes=False).compile()
-    data = mujoco.MjData(model)
-    mujoco.mj_forward(model, data)
-    eye = np.asarray(eye, np.float64)
-    groups = np.zeros(6, np.uint8)
-    groups[COLLISION_GROUP] = 1
-    geom_id = np.zeros(1, np.int32)
-    rng = np.random.default_rng(0)
-    rates = []
-    for t in scene.target_ids:
-        mesh = object_asset(catalog[scene.object_names[t]]).mesh
-        R = _quat_to_mat(scene.poses[t, 3:])
-        pts = mesh.vertices @ R.T + scene.poses[t, :3]
-        normals = mesh.vertex_normals @ R.T
-        facing = np.einsum("ij,ij->i", normals, eye - pts) > 0
-        pts = pts[facing]
-        if len(pts) > samples_per_target:
-            pts = pts[rng.choice(len(pts), samples_per_target, replace=False)]
-        body = model.body(body_name(t)).id
-        hidden = 0
-        for p in pts:
-            vec = p - eye
-            dist = np.linalg.norm(vec)
-            hit = mujoco.mj_ray(model, data, eye, vec / dist, groups, 0, -1, geom_id)
-            if hit >= 0 and hit < dist - 0.005 and model.geom_bodyid[geom_id[0]] != body:
-                hidden += 1
-        rates.append(hidden / max(len(pts), 1))
-    return float(min(rates)) if rates else 1.0

@@ -1,0 +1,66 @@
+"""Pytrees on disk: a (sharded, possibly multi-host) pytree as one msgpack file of
+``{tree path: array}`` plus JSON metadata, written atomically by process 0, read back against a
+template (paths, shapes and dtypes must match) and placed on the template's shardings, so a
+file written on one device count loads on another. ``flax.serialization`` does the encoding.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+import jax
+import numpy as np
+from flax import serialization
+
+from apeg_mjx.io_utils import atomic_write_bytes
+from apeg_mjx.sharding import is_main_process, put, to_host
+
+META_KEY = "__meta__"  # no tree path (jax.tree_util.keystr) looks like this
+
+
+def _paths(tree) -> tuple[list[str], list, object]:
+    flat, treedef = jax.tree_util.tree_flatten_with_path(tree)
+    return [jax.tree_util.keystr(p) for p, _ in flat], [x for _, x in flat], treedef
+
+
+def save_tree(path, tree, meta: dict | None = None) -> None:
+    """``tree`` gathered to the host and written to ``path`` by process 0, keyed by each leaf's
+    tree path, with ``meta`` (a JSON-able dict) beside the leaves."""
+    keys, leaves, _ = _paths(to_host(tree))
+    out = {k: np.asarray(x) for k, x in zip(keys, leaves)}
+    if meta is not None:
+        out[META_KEY] = json.dumps(meta, sort_keys=True)
+    if is_main_process():
+        atomic_write_bytes(path, serialization.msgpack_serialize(out))
+
+
+def load_tree(path, template, shardings, what: str = "checkpoint"):
+    """``(tree, meta)`` from ``save_tree``'s file: every leaf of ``template`` must be in it at
+    its tree path with the same shape and dtype; placed with ``shardings`` (a prefix of the
+    tree). Errors name ``what``, the file and the bad array."""
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{what}: no file at {path}")
+    try:
+        saved = serialization.msgpack_restore(path.read_bytes())
+    except Exception as e:
+        raise ValueError(f"{what}: {path} is not a readable checkpoint ({e})") from e
+    if not isinstance(saved, dict):
+        raise ValueError(f"{what}: {path} is not a checkpoint of arrays by tree path")
+    meta = json.loads(saved.pop(META_KEY)) if META_KEY in saved else None
+    keys, leaves, treedef = _paths(template)
+    missing = [k for k in keys if k not in saved]
+    extra = sorted(set(saved) - set(keys))
+    if missing or extra:
+        raise ValueError(f"{what}: {path} does not hold this configuration's arrays (missing "
+                         f"{missing[:3]}{'...' if len(missing) > 3 else ''}, unexpected "
+                         f"{extra[:3]}{'...' if len(extra) > 3 else ''})")
+    restored = []
+    for k, ref in zip(keys, leaves):
+        x = np.asarray(saved[k])
+        if x.shape != tuple(ref.shape) or x.dtype != ref.dtype:
+            raise ValueError(f"{what}: array {k} of {path} is {x.dtype}{list(x.shape)}, this "
+                             f"configuration needs {ref.dtype}{list(ref.shape)}")
+        restored.append(x)
+    return put(jax.tree_util.tree_unflatten(treedef, restored), shardings), meta

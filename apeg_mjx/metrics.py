@@ -1,0 +1,91 @@
+"""Episode metrics of the closed loop (Sec. V-A), one definition for ``train`` and ``eval``.
+
+TSR: the target was grasped within the attempt limit; AGM: grasp attempts (cycles) per
+episode; GSR: successful grasps / executed grasps (infeasible ones included, no-grasp cycles
+not); ACT: simulated motion time plus per-cycle compute time, s.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import pathlib
+
+import numpy as np
+
+from apeg_mjx.env import INFEASIBLE, NO_GRASP, SUCCESS
+from apeg_mjx.io_utils import atomic_write_text
+
+EPISODE_FIELDS = ("level", "round", "case", "method", "instruction", "keyword", "objects",
+                  "initial_occlusion", "target_success", "attempts", "grasps",
+                  "grasp_successes", "infeasible", "no_grasp", "motion_time_s", "compute_time_s",
+                  "act_s")
+
+
+def episode_metrics(outcomes, targets, motion_times, compute_time_s: float, max_attempts: int):
+    """One episode's metrics from its per-cycle log (stops at the first target or the limit).
+
+    ``outcomes`` env outcome codes per cycle, ``targets`` whether that cycle grasped a target,
+    ``motion_times`` simulated motion seconds per cycle; ``compute_time_s`` per cycle.
+    """
+    n = 0
+    success = False
+    for k in range(min(len(outcomes), max_attempts)):
+        n += 1
+        if targets[k]:
+            success = True
+            break
+    oc = np.asarray(outcomes[:n])
+    motion = float(np.sum(motion_times[:n]))
+    grasps = int(np.sum(oc != NO_GRASP))
+    return {"target_success": int(success), "attempts": n, "grasps": grasps,
+            "grasp_successes": int(np.sum(oc == SUCCESS)),
+            "infeasible": int(np.sum(oc == INFEASIBLE)), "no_grasp": int(np.sum(oc == NO_GRASP)),
+            "motion_time_s": motion, "compute_time_s": n * compute_time_s,
+            "act_s": motion + n * compute_time_s}
+
+
+def summarize(rows) -> dict:
+    """(level, method) -> TSR / AGM / GSR / ACT as (mean, std) over rounds (GSR pools a
+    round's grasps), the episode count and the executed grasps; ``rows`` as
+    ``episode_metrics``' with ``level``, ``method`` and ``round``."""
+    out = {}
+    keys = sorted({(r["level"], r["method"]) for r in rows})
+    for lv, m in keys:
+        sel = [r for r in rows if r["level"] == lv and r["method"] == m]
+        per_round = {}
+        for r in sel:
+            per_round.setdefault(int(r["round"]), []).append(r)
+
+        def stat(fn):
+            vals = [fn(v) for v in per_round.values()]
+            return float(np.mean(vals)), float(np.std(vals))
+
+        out[(lv, m)] = {
+            "TSR": stat(lambda v: np.mean([float(r["target_success"]) for r in v])),
+            "AGM": stat(lambda v: np.mean([float(r["attempts"]) for r in v])),
+            "GSR": stat(lambda v: sum(float(r["grasp_successes"]) for r in v)
+                        / max(sum(float(r["grasps"]) for r in v), 1)),
+            "ACT": stat(lambda v: np.mean([float(r["act_s"]) for r in v])),
+            "episodes": len(sel),
+            "grasps": int(sum(int(r["grasps"]) for r in sel)),
+        }
+    return out
+
+
+def read_episodes(path: pathlib.Path) -> list[dict]:
+    """The episode rows of an ``episodes.csv`` (none if the file does not exist)."""
+    if not path.exists():
+        return []
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def write_episodes(path: pathlib.Path, rows) -> None:
+    """``rows`` as ``episodes.csv`` (``EPISODE_FIELDS`` columns), atomically."""
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=EPISODE_FIELDS)
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: r[k] for k in EPISODE_FIELDS})
+    atomic_write_text(path, buf.getvalue())

@@ -1,0 +1,400 @@
+"""The evaluation protocol of one clutter level: its settings, the compiled closed loop over a
+batch of episodes (every method x round x case) and the episodes' rows.
+
+Every episode's random keys (depth noise, random views) come from its (round, method, case)
+alone (``episode_ids``), so a level cut short (``run_level``'s ``deadline``) and continued from
+its saved batch state gives the same results.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from apeg_mjx.cases import DEFAULT_CASES, LEVELS
+from apeg_mjx.checkpoint import load_tree, save_tree
+from apeg_mjx.config import check_range, field
+from apeg_mjx.dsac.agent import OBS_KEYS
+from apeg_mjx.env import EnvConfig, compact_state, expand_state
+from apeg_mjx.methods import METHOD_INDEX, METHODS, scan_views
+from apeg_mjx.metrics import episode_metrics
+from apeg_mjx.physics import IMPLS, check_impl
+from apeg_mjx.sharding import (
+    agreed,
+    env_sharding,
+    is_main_process,
+    make_mesh,
+    put,
+    replicated,
+    to_host,
+    traced_in_mesh,
+)
+
+PROTOCOL_ROUNDS = 5  # the paper's
+QUICK_ROUNDS = 1  # --quick is a minutes-long check of the whole loop, not a measurement
+DEFAULT_POLICY = pathlib.Path(__file__).resolve().parent / "data" / "policy.msgpack"
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    out: str = field("runs/eval", "folder for tables, episodes.csv and figures")
+    cases: str = field(str(DEFAULT_CASES), "folder with one sub-folder of case files per level "
+                       "(relative to the working directory)")
+    levels: tuple[str, ...] = field(("moderate", "severe"), "clutter levels to run",
+                                    choices=tuple(LEVELS))
+    methods: tuple[str, ...] = field(tuple(METHODS), "methods to run (apeg_mjx.methods)",
+                                    choices=tuple(METHODS))
+    rounds: int = field(0, "rounds per case (depth noise re-drawn each round); 0 = the "
+                        f"protocol's {PROTOCOL_ROUNDS}, or {QUICK_ROUNDS} with --quick")
+    policy: str = field("shipped", "actor parameters for apeg: a policy.msgpack written by "
+                        "train, 'shipped' (the package's trained policy) or '' (untrained "
+                        "initial parameters, for tests)")
+    quick: bool = field(False, "small scenes made on the fly, 2 cases, 1 round: minutes on a CPU")
+    max_geom_pairs: int = field(64, "MJX broadphase limit (0 = unlimited)")
+    impl: str = field("auto", "physics backend: c (MuJoCo C on host threads), jax (MJX), warp "
+                      "(MJX-Warp), auto (c)", choices=IMPLS)
+    threads: int = field(0, "CPU threads of the c backend (0 = all cores)")
+    noise_a: float = field(0.0005, "depth noise std at 0 m, m")
+    noise_b: float = field(0.0025, "depth noise std growth, 1/m (std = a + b z^2)")
+    record: str = field("", "write a rerun recording (.rrd) of chosen episodes to this file")
+    record_episodes: int = field(1, "episodes recorded per method in the first level and round")
+    seed: int = field(0, "noise and random-view seed")
+    time_limit: float = field(0.0, "stop after this many seconds, keeping the unfinished level's "
+                              "state in OUT/partial_<level>.msgpack; the same command continues "
+                              "it (to the same results); 0 = none")
+    compile_workers: int = field(0, "programs (start, cycle and the two timed one-env programs) "
+                                 "compiled at once before a level runs; 0 = auto: all at once "
+                                 "on a GPU, one after another on a CPU")
+
+    def __post_init__(self):
+        for lv in self.levels:
+            if lv not in LEVELS:
+                raise ValueError(f"EvalConfig.levels: {lv!r} is not one of {tuple(LEVELS)}")
+        for m in self.methods:
+            if m not in METHODS:
+                raise ValueError(f"EvalConfig.methods: {m!r} is not one of {tuple(METHODS)}")
+        if not self.levels or not self.methods:
+            raise ValueError("EvalConfig: levels and methods must not be empty")
+        check_range("EvalConfig.rounds", self.rounds, 0, 100)
+        check_range("EvalConfig.record_episodes", self.record_episodes, 0, 64)
+        check_range("EvalConfig.max_geom_pairs", self.max_geom_pairs, 0, 4096)
+        check_impl("EvalConfig.impl", self.impl)
+        check_range("EvalConfig.threads", self.threads, 0, 4096)
+        check_range("EvalConfig.time_limit", self.time_limit, 0.0, 1e7)
+        check_range("EvalConfig.compile_workers", self.compile_workers, 0, 64)
+        if self.record and not self.record.endswith(".rrd"):
+            raise ValueError(f"EvalConfig.record={self.record!r} must end with .rrd")
+
+    @property
+    def policy_path(self) -> str:
+        """The policy file named by ``policy`` ('' for none)."""
+        return str(DEFAULT_POLICY) if self.policy == "shipped" else self.policy
+
+    @property
+    def num_rounds(self) -> int:
+        """Rounds per case: ``rounds``, or where that is 0 the protocol's (1 with ``quick``)."""
+        return self.rounds or (QUICK_ROUNDS if self.quick else PROTOCOL_ROUNDS)
+
+
+def load_policy(path: str, template):
+    """Actor parameters from ``path`` (train's ``policy.msgpack``): every array of the actor
+    ``template`` must be there with its shape and dtype, else a ``ValueError`` names it."""
+    from flax import serialization
+
+    p = pathlib.Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"policy file {p} does not exist (train writes OUT/policy.msgpack)")
+    try:
+        params = serialization.from_bytes(template, p.read_bytes())
+    except Exception as e:
+        raise ValueError(f"{p} is not an actor checkpoint of this network ({e})") from e
+    for (key, got), want in zip(jax.tree_util.tree_flatten_with_path(params)[0],
+                                jax.tree_util.tree_leaves(template)):
+        got = np.asarray(got)
+        if got.shape != tuple(want.shape) or got.dtype != want.dtype:
+            raise ValueError(f"{p}: array {jax.tree_util.keystr(key)} is "
+                             f"{got.dtype}{list(got.shape)}, this network needs "
+                             f"{want.dtype}{list(want.shape)}")
+    return params
+
+
+def episode_ids(rounds, methods, cases, num_cases: int) -> np.ndarray:
+    """A unique int per (round, method, case) of a level, ``methods`` as ``METHOD_INDEX``
+    values: the episode's random keys come from it alone, so its depth noise and random views
+    do not depend on which others share its batch, their order, or an interrupt. Its physics
+    does, in float rounding: the same episode in a batch of another size can end otherwise
+    (quick level, CPU: apeg case 0 infeasible once in a 4-episode batch, never in the
+    12-episode one), so a subset of methods reruns its episodes only statistically."""
+    return ((np.asarray(rounds) * len(METHODS) + np.asarray(methods)) * num_cases
+            + np.asarray(cases)).astype(np.int32)
+
+
+def episode_keys(rng, ids):
+    """(B, 2) keys, one per episode id: ``rng`` folded with the id."""
+    return jax.vmap(lambda i: jax.random.fold_in(rng, i))(ids)
+
+
+class LevelRunner:
+    """One clutter level: the world over its cases, the loop, and the compiled cycle."""
+
+    def __init__(self, scenes, cfg: EvalConfig, actor_params=None, mesh=None):
+        from apeg_mjx.assets.ur5e_robotiq import CameraConfig
+        from apeg_mjx.dsac.agent import DSAC
+        from apeg_mjx.loop import ClosedLoop
+        from apeg_mjx.world import build_world
+
+        cam = CameraConfig(noise_a=cfg.noise_a, noise_b=cfg.noise_b)
+        world = build_world(scenes[0], cam, max_geom_pairs=cfg.max_geom_pairs)
+        self.scenes, self.cfg = scenes, cfg
+        self.loop = ClosedLoop.build(world, scenes, EnvConfig(impl=cfg.impl, threads=cfg.threads))
+        self.agent = DSAC()
+        self.scan = jnp.asarray(scan_views(np.asarray(self.loop.view_pos), self.loop.start_view))
+        self.max_attempts = max(len(scenes[0].object_names) // 2, 1)
+        self.actor = actor_params
+        self.timing_cache = None  # set by prepare
+        # Episodes (the batch axis) are split over the mesh's devices.
+        self.mesh = mesh if mesh is not None else make_mesh(1)
+        E = env_sharding(self.mesh)
+        self.batch_sharding = E
+        # The env states and proposals are donated (each cycle overwrites them): the inputs
+        # the cycle reads are written in place; callers must not reuse what they passed in.
+        self.cycle = jax.jit(traced_in_mesh(self._cycle, self.mesh), out_shardings=(E, E, E),
+                             donate_argnums=(1, 2))
+        self.start = jax.jit(traced_in_mesh(self._start, self.mesh), out_shardings=(E, E))
+        # One env's active perception (volumes, view, gains): shown in recordings.
+        self.perceive_one = jax.jit(self.loop.perceive)
+        # The per-cycle timing's programs, on one env of this process's first device; the
+        # timed perception is the static APeG path (one gain). ``compile`` replaces both.
+        self.timing_device = jax.local_devices()[0]
+        self.perceive_timed = self.perceive_one
+        self.grasp_timed = jax.jit(self._grasp_one)
+        self.compile_seconds = None  # set by compile
+
+    def example_obs(self, prop):
+        """One unbatched policy observation (to initialise or load actor parameters), from
+        the first episode of a batch of proposals."""
+        return jax.tree_util.tree_map(lambda x: x[0], self.loop.policy_obs(prop))
+
+    def _actor_template(self, prop):
+        ex = self.example_obs(prop)
+        return self.agent.actor_net.init(jax.random.PRNGKey(0), *(ex[k] for k in OBS_KEYS))
+
+    def prepare(self, st, prop):
+        """Actor parameters (the given ones, ``cfg.policy``'s, or a fresh template when
+        APeG is not run or no policy is named; replicated over the mesh) and ``timing_cache``,
+        from the level's first batch: a one-episode start would compile a second start
+        program (~2 min on a CPU)."""
+        if self.actor is None:
+            template = self._actor_template(prop)
+            use = self.cfg.policy_path and "apeg" in self.cfg.methods
+            actor = load_policy(self.cfg.policy_path, template) if use else template
+            self.actor = put(jax.device_get(actor), replicated(self.mesh))
+        if self.timing_cache is None:
+            self.timing_cache = self.timing(st)
+
+    def compile(self, rng, ids, cases, nbv, use_policy, scan, workers: int = 0,
+                log=print) -> dict:
+        """Lowers ``start`` and ``cycle`` for this batch (the arguments ``run_level`` passes)
+        and the two timed one-env programs, compiles them up to ``workers`` at once
+        (``aot.default_workers``) and puts the compiled programs in place of the jitted ones;
+        returns each one's compile seconds. The cycle's actor parameters are lowered as the
+        template's shapes, replicated (``prepare`` places them so)."""
+        from apeg_mjx.aot import compile_concurrently, default_workers
+
+        if self.compile_seconds is not None:
+            return self.compile_seconds
+        single = jax.sharding.SingleDeviceSharding(self.timing_device)
+
+        def one_env(tree):
+            return jax.tree_util.tree_map(
+                lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype, sharding=single), tree)
+
+        def actor_info(lowered, sharding):
+            template = jax.eval_shape(self._actor_template, lowered["start"].out_info[1])
+            return jax.tree_util.tree_map(
+                lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding), template)
+
+        key = jax.random.PRNGKey(0)
+        jobs = {
+            "start": lambda lowered: self.start.lower(rng, ids, cases, nbv, scan),
+            # the cycle's env states and proposals are the start's outputs
+            "cycle": lambda lowered: self.cycle.lower(
+                actor_info(lowered, replicated(self.mesh)), *lowered["start"].out_info, rng,
+                ids, nbv, use_policy, scan),
+            "perceive_timed": lambda lowered: self.perceive_timed.lower(
+                one_env(lowered["start"].out_info[0]), key),
+            "grasp_timed": lambda lowered: self.grasp_timed.lower(
+                actor_info(lowered, single), one_env(lowered["start"].out_info[0]),
+                lowered["perceive_timed"].out_info[0]),
+        }
+        done = compile_concurrently(jobs, default_workers(workers, len(jobs)), log)
+        for name, (compiled, _) in done.items():
+            setattr(self, name, compiled)
+        self.compile_seconds = {k: sec for k, (_, sec) in done.items()}
+        return self.compile_seconds
+
+    def _propose(self, state, rng, nbv, scan):
+        single = self.loop.propose(state, rng, nbv)
+        multi = self.loop.propose_scan(state, self.scan, jax.random.fold_in(rng, 1))
+        return jax.tree_util.tree_map(lambda a, b: jnp.where(scan, b, a), single, multi)
+
+    def _start(self, rng, ids, cases, nbv, scan):
+        keys = episode_keys(rng, ids)
+        st = jax.vmap(self.loop.env.reset_to)(keys, cases)
+        return st, jax.vmap(self._propose)(st, keys, nbv, scan)
+
+    def _cycle(self, actor, st, prop, rng, ids, nbv, use_policy, scan):
+        obs = self.loop.policy_obs(prop)
+        a = jnp.where(use_policy, self.agent.greedy(actor, obs), self.agent.most_confident(obs))
+        nxt = jax.vmap(self.loop.env.step)(st, jax.vmap(self.loop.action)(prop, a))
+        return nxt, jax.vmap(self._propose)(nxt, episode_keys(rng, ids), nbv, scan), a
+
+    def _grasp_one(self, actor, s, vol):
+        """One env's grasp generation and policy logits, from its volumes ``vol``."""
+        prop = self.loop.candidates(vol["points"], vol["valid"], s.obs.seg.reshape(-1),
+                                    self.loop.scores[s.info["scene"]], s.obs.cam_pos, 0)
+        obs = self.loop.policy_obs(jax.tree_util.tree_map(lambda x: x[None], prop))
+        return self.agent.actor_net.apply(actor, *(obs[k][0] for k in OBS_KEYS))
+
+    def timing(self, st) -> dict:
+        """Seconds per cycle of one env (the first of the batch ``st``, on ``timing_device``):
+        active perception and grasp generation (+ policy)."""
+        one = jax.device_put(jax.tree_util.tree_map(lambda x: x[0], st), self.timing_device)
+        actor = jax.device_put(self.actor, self.timing_device)
+        vol = self.perceive_timed(one, jax.random.PRNGKey(0))[0]
+        out = {}
+        for name, fn, args in (("active_perception", self.perceive_timed,
+                                (one, jax.random.PRNGKey(1))),
+                               ("grasp_generation", self.grasp_timed, (actor, one, vol))):
+            jax.block_until_ready(fn(*args))
+            t = time.perf_counter()
+            for _ in range(5):
+                jax.block_until_ready(fn(*args))
+            out[name] = (time.perf_counter() - t) / 5
+        return out
+
+
+def run_level(level: str, scenes, cfg: EvalConfig, runner: LevelRunner, done_rounds: set,
+              recorder=None, progress=None, partial: pathlib.Path | None = None,
+              deadline: float | None = None, log=print) -> list[dict] | None:
+    """Every method x every round not in ``done_rounds`` x every case: one batch of envs
+    (its programs compiled first, ``log`` told how long each took).
+
+    Past ``deadline`` (``time.perf_counter`` seconds) the batch's state after the last cycle
+    goes to ``partial`` and None is returned; a later call with the same settings continues
+    from that file (and removes it when the level is done)."""
+    from apeg_mjx.scene_gen.occlusion import target_occlusion
+
+    occlusion = [target_occlusion(sc) for sc in scenes]
+    methods = list(cfg.methods)
+    todo = [r for r in range(cfg.num_rounds) if r not in done_rounds]
+    if not todo:
+        return []
+    grid = np.array([(r, m, c) for r in todo for m in range(len(methods))
+                     for c in range(len(scenes))])
+    n_real = len(grid)
+    # Padded with copies of the last episode to a multiple of the device count (dropped below;
+    # per-episode keys come from jax.random.split, whose first rows do not depend on the count).
+    n_dev = runner.mesh.devices.size
+    grid = np.concatenate([grid, np.repeat(grid[-1:], -n_real % n_dev, 0)])
+    rounds, meth, cases = grid[:, 0], grid[:, 1], grid[:, 2]
+    ids = episode_ids(rounds, [METHOD_INDEX[methods[m]] for m in meth], cases, len(scenes))
+    nbv, use_policy, scan, cases_in, ids_in = put((
+        np.asarray([METHODS[methods[m]][0] for m in meth], np.int32),
+        np.asarray([METHODS[methods[m]][1] == "policy" for m in meth]),
+        np.asarray([METHODS[methods[m]][2] for m in meth]),
+        np.asarray(cases, np.int32), ids), runner.batch_sharding)
+    scan_motion = _scan_motion(runner)
+    # The recorder's method of each env (-1: a padding copy); a Recorder draws the first
+    # cases of every method, which are those of the first round run.
+    rec_meth = meth.copy()
+    rec_meth[n_real:] = -1
+    rng = jax.random.PRNGKey(cfg.seed)
+    runner.compile(rng, ids_in, cases_in, nbv, use_policy, scan, cfg.compile_workers,
+                   log=log)
+    # Each env's keys come from its (round, method, case), so its depth noise does too.
+    st, prop = runner.start(rng, ids_in, cases_in, nbv, scan)
+    runner.prepare(st, prop)
+    timing = runner.timing_cache
+    A, n = runner.max_attempts, len(grid)
+    logs = {"outcome": np.zeros((A, n), np.int32), "target": np.zeros((A, n), bool),
+            "motion": np.zeros((A, n), np.float32)}
+    meta = {"level": level, "rounds": todo, "methods": methods, "cases": len(scenes),
+            "seed": cfg.seed, "policy": cfg.policy, "noise": [cfg.noise_a, cfg.noise_b],
+            "max_geom_pairs": cfg.max_geom_pairs, "quick": cfg.quick,
+            "impl": runner.loop.env.impl}
+    first = 0
+    if partial is not None and partial.exists():
+        # Env states and proposals are the (sharded) tree; the host-side logs and the cycle
+        # reached travel in the file's metadata (the same on every process).
+        # Only the physics inputs of the env states are kept (compact_state), so that the file
+        # is small enough to move between machines: with the whole mjx.Data it was 1.7 GB.
+        (small, prop), saved = load_tree(partial, (compact_state(st), prop),
+                                         runner.batch_sharding,
+                                         f"eval: the unfinished level in {partial}")
+        st = expand_state(small, st)
+        saved = saved or {}
+        if saved.get("settings") != json.loads(json.dumps(meta)):
+            raise ValueError(f"{partial} holds an unfinished level run with other settings "
+                             f"({saved.get('settings')}) than this one ({meta}); run with "
+                             "those or remove the file")
+        first = int(saved["cycle"])
+        logs = {k: np.asarray(saved["logs"][k], v.dtype) for k, v in logs.items()}
+        bad = [k for k, v in logs.items() if v.shape != (A, n)]
+        if bad:
+            raise ValueError(f"{partial}: logs {bad} are not {A} cycles x {n} episodes")
+        if progress is not None:
+            progress(first)
+    for k in range(first, A):
+        t_cycle = time.perf_counter()
+        if recorder is not None:
+            recorder.log_cycle(level, k, st, prop, methods, rec_meth, runner)
+        st, prop, a = runner.cycle(runner.actor, st, prop, jax.random.fold_in(rng, k + 1),
+                                   ids_in, nbv, use_policy, scan)
+        info, done = to_host((st.info, st.done))
+        logs["outcome"][k] = info["outcome"]
+        logs["target"][k] = np.asarray(done)
+        logs["motion"][k] = info["motion_time"] + np.where(np.asarray(scan), scan_motion, 0)
+        if recorder is not None:
+            recorder.log_outcome(level, k, st, methods, rec_meth, a)
+        if progress is not None:
+            progress(1)
+        # A line per cycle as well as the bar: a log file (no terminal) gets no bar updates.
+        log(f"{level}: cycle {k + 1}/{A} in {time.perf_counter() - t_cycle:.1f} s, "
+            f"target grasped in {int(logs['target'][:k + 1, :n_real].any(0).sum())} of "
+            f"{n_real} episodes")
+        if (deadline is not None and k + 1 < A and partial is not None
+                and agreed(time.perf_counter() > deadline)):
+            save_tree(partial, (compact_state(st), prop),
+                      {"settings": meta, "cycle": k + 1,
+                       "logs": {n: v.tolist() for n, v in logs.items()}})
+            return None
+    rows = []
+    for e in range(n_real):
+        m = methods[meth[e]]
+        # Gains are computed by the NBV methods only (random, fixed and scan need none).
+        compute = timing["grasp_generation"] + (
+            timing["active_perception"] if METHODS[m][0] in (0, 1) and not METHODS[m][2]
+            else 0.0)
+        em = episode_metrics(logs["outcome"][:, e], logs["target"][:, e],
+                             logs["motion"][:, e], compute, runner.max_attempts)
+        sc = scenes[cases[e]]
+        rows.append({"level": level, "round": int(rounds[e]), "case": int(cases[e]),
+                     "method": m, "instruction": sc.instruction, "keyword": sc.keyword,
+                     "objects": len(sc.object_names), "initial_occlusion": occlusion[cases[e]],
+                     **em})
+    if partial is not None and is_main_process():
+        partial.unlink(missing_ok=True)
+    return rows
+
+
+def _scan_motion(runner: LevelRunner) -> float:
+    """Seconds to visit the scan views in order at the UR5e speed limits."""
+    q = runner.loop.view_q[runner.scan]
+    return float(runner.loop.env.motion_time(*q))
