@@ -38,9 +38,10 @@ def _shown(value) -> str:
     return repr(value) if value == "" else str(value)
 
 
-def add_flags(parser, cls, title: str | None = None) -> None:
-    """Add one ``--flag`` per field of the dataclass ``cls`` (in an argument group ``title``
-    where given); a field's ``choices`` metadata limits its values (each item's, for tuples)."""
+def add_flags(parser, cls, title: str | None = None, prefix: str = "") -> None:
+    """Add one ``--flag`` per field of the dataclass ``cls`` (``--PREFIX-flag`` with a
+    ``prefix``; in an argument group ``title`` where given); a field's ``choices`` metadata
+    limits its values (each item's, for tuples)."""
     if title is not None:
         parser = parser.add_argument_group(title)
     hints = typing.get_type_hints(cls)
@@ -48,19 +49,20 @@ def add_flags(parser, cls, title: str | None = None) -> None:
         if not f.init:
             continue
         typ = hints[f.name]
-        flag = "--" + f.name.replace("_", "-")
+        dest = _dest(f.name, prefix)
+        flag = "--" + dest.replace("_", "-")
         help_ = f.metadata.get("help", "") + f" (default: {_shown(f.default)})"
         choices = f.metadata.get("choices")
         if typ is bool:
-            parser.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction,
+            parser.add_argument(flag, dest=dest, action=argparse.BooleanOptionalAction,
                                 default=f.default, help=help_)
         elif typing.get_origin(typ) is tuple:
             inner = typing.get_args(typ)[0]
-            parser.add_argument(flag, dest=f.name, type=inner, nargs="+", default=f.default,
+            parser.add_argument(flag, dest=dest, type=inner, nargs="+", default=f.default,
                                 choices=choices, help=help_,
                                 metavar=("{" + ",".join(choices) + "}") if choices else None)
         else:
-            parser.add_argument(flag, dest=f.name, type=typ, default=f.default, choices=choices,
+            parser.add_argument(flag, dest=dest, type=typ, default=f.default, choices=choices,
                                 help=help_)
 
 
@@ -72,11 +74,17 @@ def cli_description(doc: str) -> str:
     return "\n".join(lines).strip() + "\n"
 
 
-def from_flags(cls, namespace: argparse.Namespace):
-    """Build ``cls`` from parsed flags (validation runs in its ``__post_init__``)."""
+def _dest(name: str, prefix: str) -> str:
+    return (prefix.rstrip("-").replace("-", "_") + "_" + name) if prefix else name
+
+
+def from_flags(cls, namespace: argparse.Namespace, prefix: str = ""):
+    """Build ``cls`` from parsed flags (validation runs in its ``__post_init__``); ``prefix``
+    as given to ``add_flags``."""
     kw = {}
     for f in dataclasses.fields(cls):
-        if f.init and hasattr(namespace, f.name):
-            v = getattr(namespace, f.name)
+        dest = _dest(f.name, prefix)
+        if f.init and hasattr(namespace, dest):
+            v = getattr(namespace, dest)
             kw[f.name] = tuple(v) if isinstance(v, list) else v
     return cls(**kw)

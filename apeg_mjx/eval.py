@@ -30,7 +30,7 @@ import time
 import jax
 
 from apeg_mjx import methods
-from apeg_mjx.cases import LEVELS, QUICK_LEVELS, load_cases, make_cases
+from apeg_mjx.cases import LEVELS, QUICK_LEVELS, CaseSetConfig, load_cases, make_cases
 from apeg_mjx.config import add_flags, cli_description, from_flags
 from apeg_mjx.io_utils import atomic_write_text, enable_jax_cache
 from apeg_mjx.metrics import read_episodes, summarize, write_episodes
@@ -76,10 +76,10 @@ def run(cfg: EvalConfig, progress: bool = True, actor_params=None,
                            "run the same command again to continue")
                 break
             if cfg.quick:
-                scenes = make_cases(out / "cases" / level, level, 2, cfg.seed + 7 * i,
-                                    levels[level])
+                scenes = make_cases(out / "cases" / level, CaseSetConfig(
+                    level, count=2, seed=cfg.seed + 7 * i, objects=levels[level], replace=True))
             else:
-                scenes = load_cases(pathlib.Path(cfg.cases) / level)
+                scenes = load_cases(cfg.cases_path / level)
             runner = LevelRunner(scenes, cfg, actor_params, mesh=mesh)
             task = bar.add_task("eval", total=runner.max_attempts, level=level)
             rec = recorder if i == 0 else None
@@ -142,11 +142,9 @@ def _parser() -> argparse.ArgumentParser:
     add_flags(p, EvalConfig, "evaluation")
     add_flags(p, DistConfig, "devices and hosts")
     g = p.add_argument_group("making new case files")
-    g.add_argument("--make-cases", metavar="DIR", help="write case files to DIR/<level>/ and exit")
-    g.add_argument("--make-level", choices=tuple(LEVELS), default="moderate",
-                   help="clutter level of the new cases (default: moderate)")
-    g.add_argument("--make-count", type=int, default=10,
-                   help="number of cases to write, 1-1000 (default: 10)")
+    g.add_argument("--make-cases", metavar="DIR", help="write case files and their manifest to "
+                   "DIR/<level>/ and exit (the --make-* flags below say how)")
+    add_flags(g, CaseSetConfig, prefix="make-")
     return p
 
 
@@ -155,11 +153,10 @@ def main(argv=None) -> int:
     enable_jax_cache()
     try:
         if args.make_cases:
-            if not 1 <= args.make_count <= 1000:
-                raise ValueError(f"--make-count={args.make_count} is outside [1, 1000]")
-            folder = pathlib.Path(args.make_cases) / args.make_level
-            make_cases(folder, args.make_level, args.make_count, args.seed)
-            print(f"wrote {args.make_count} cases to {folder}")
+            case_cfg = from_flags(CaseSetConfig, args, prefix="make-")
+            folder = pathlib.Path(args.make_cases) / case_cfg.level
+            make_cases(folder, case_cfg, log=print)
+            print(f"wrote {case_cfg.count} cases and manifest.json to {folder}")
             return 0
         cfg = from_flags(EvalConfig, args)
         dist = from_flags(DistConfig, args)

@@ -44,8 +44,8 @@ DEFAULT_POLICY = pathlib.Path(__file__).resolve().parent / "data" / "policy.msgp
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
     out: str = field("runs/eval", "folder for tables, episodes.csv and figures")
-    cases: str = field(str(DEFAULT_CASES), "folder with one sub-folder of case files per level "
-                       "(relative to the working directory)")
+    cases: str = field("packaged", "folder with one sub-folder of case files per level, or "
+                       "'packaged' (the cases shipped with the package: apeg_mjx/data/cases)")
     levels: tuple[str, ...] = field(("moderate", "severe"), "clutter levels to run",
                                     choices=tuple(LEVELS))
     methods: tuple[str, ...] = field(tuple(METHODS), "methods to run (apeg_mjx.methods)",
@@ -90,6 +90,11 @@ class EvalConfig:
         check_range("EvalConfig.compile_workers", self.compile_workers, 0, 64)
         if self.record and not self.record.endswith(".rrd"):
             raise ValueError(f"EvalConfig.record={self.record!r} must end with .rrd")
+
+    @property
+    def cases_path(self) -> pathlib.Path:
+        """The case folder named by ``cases``."""
+        return DEFAULT_CASES if self.cases == "packaged" else pathlib.Path(self.cases)
 
     @property
     def policy_path(self) -> str:

@@ -33,6 +33,7 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+from apeg_mjx.cases import DEFAULT_CASES
 from apeg_mjx.env import EnvConfig
 from apeg_mjx.io_utils import atomic_write_text
 from apeg_mjx.loop import ClosedLoop
@@ -40,7 +41,7 @@ from apeg_mjx.physics import default_threads
 from apeg_mjx.world import build_world, initial_qpos
 
 console = Console(width=int(os.environ.get("COLUMNS", 160)))
-CASES = {"moderate": "experiments/cases/moderate", "severe": "experiments/cases/severe"}
+CASES = {lv: DEFAULT_CASES / lv for lv in ("moderate", "severe")}
 
 
 def mj_step_rate(world, q, steps: int = 200) -> float:

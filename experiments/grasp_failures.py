@@ -22,7 +22,7 @@ import time
 from rich.console import Console
 from rich.table import Table
 
-from apeg_mjx.cases import LEVELS, load_cases
+from apeg_mjx.cases import DEFAULT_CASES, LEVELS, load_cases
 from apeg_mjx.diagnosis import COLUMNS, Breakdown, check_sums, grasp_success_rate
 from apeg_mjx.io_utils import atomic_write_text
 from apeg_mjx.methods import METHODS
@@ -49,7 +49,7 @@ def main(argv=None) -> int:
     p.add_argument("--levels", nargs="+", default=["moderate", "severe"], choices=tuple(LEVELS))
     p.add_argument("--methods", nargs="+", default=list(METHODS), choices=tuple(METHODS))
     p.add_argument("--rounds", type=int, default=1, help="protocol rounds (episode keys 0..)")
-    p.add_argument("--cases", default="experiments/cases", help="folder of <level>/case_*.txt")
+    p.add_argument("--cases", default=str(DEFAULT_CASES), help="folder of <level>/case_*.txt")
     p.add_argument("--threads", type=int, default=0, help="c backend threads (0 = all cores)")
     p.add_argument("--out", default="runs/grasp_failures")
     args = p.parse_args(argv)

@@ -1,6 +1,6 @@
 """Which region the grasp module would grasp in each test case, seen from the start view.
 
-For every case file of ``experiments/cases/<level>/`` the start view's depth and segmentation
+For every case file of ``apeg_mjx/data/cases/<level>/`` the start view's depth and segmentation
 are rendered with MuJoCo C (``camera.render_depth_c``) and fed to the same functions the closed
 loop jits: ``grounding.grasp_regions`` (target, another matching object, the neighbour with the
 most points near the target) and ``grasping.best_region``. Printed per case: each region's
@@ -29,7 +29,7 @@ from rich.table import Table
 
 from apeg_mjx import raycast
 from apeg_mjx.camera import render_depth_c
-from apeg_mjx.cases import LEVELS, load_cases
+from apeg_mjx.cases import DEFAULT_CASES, LEVELS, load_cases
 from apeg_mjx.grasping import GraspConfig, best_region, generate_grasps
 from apeg_mjx.grounding import MetadataGrounder, grasp_regions
 from apeg_mjx.io_utils import atomic_write_text
@@ -92,7 +92,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--levels", nargs="+", default=list(LEVELS), choices=tuple(LEVELS))
-    p.add_argument("--cases", default="experiments/cases", help="folder of <level>/case_*.txt")
+    p.add_argument("--cases", default=str(DEFAULT_CASES), help="folder of <level>/case_*.txt")
     p.add_argument("--json", default=None, help="write the rows here (atomic)")
     args = p.parse_args(argv)
     radius, grasp = LoopConfig().declutter_radius, GraspConfig()

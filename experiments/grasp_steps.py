@@ -110,9 +110,9 @@ def main(argv=None):
     p.add_argument("--threads", type=int, default=0, help="c backend threads (0 = all)")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
-    from apeg_mjx.cases import load_cases
+    from apeg_mjx.cases import DEFAULT_CASES, load_cases
 
-    scenes = load_cases("experiments/cases/moderate")
+    scenes = load_cases(DEFAULT_CASES / "moderate")
     world, case, act, _ = fixed_grasps(scenes, args.per_case)
     console.print(f"{len(case)} fixed grasps on {len(scenes)} moderate cases; jax "
                   f"{jax.__version__} {jax.devices()}")

@@ -30,7 +30,7 @@ from rich.console import Console
 from rich.table import Table
 
 from apeg_mjx.assets.ur5e_robotiq import GripperConfig
-from apeg_mjx.cases import LEVELS, load_cases
+from apeg_mjx.cases import DEFAULT_CASES, LEVELS, load_cases
 from apeg_mjx.diagnosis import FAILURE_CLASSES, SUCCESS_CLASSES, GraspDiagnosis, GraspTrace
 from apeg_mjx.env import FAILURE, INFEASIBLE, SUCCESS, EnvConfig
 from apeg_mjx.io_utils import atomic_write_text
@@ -105,7 +105,7 @@ def main(argv=None) -> int:
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     variants = [parse_variant(v) for v in args.variants]
-    scenes = load_cases(pathlib.Path("experiments/cases") / args.level)
+    scenes = load_cases(DEFAULT_CASES / args.level)
     _, case, act, aimed = fixed_grasps(scenes, args.per_case)
     console.print(f"{len(case)} fixed grasps on {len(scenes)} {args.level} cases")
     rows = []

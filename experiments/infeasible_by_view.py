@@ -48,7 +48,7 @@ from rich.table import Table
 from apeg_mjx import raycast
 from apeg_mjx.assets import ur5e_robotiq as robot
 from apeg_mjx.camera import render_depth_c
-from apeg_mjx.cases import LEVELS, load_cases
+from apeg_mjx.cases import DEFAULT_CASES, LEVELS, load_cases
 from apeg_mjx.env import EnvConfig
 from apeg_mjx.grasping import GraspConfig
 from apeg_mjx.grounding import MetadataGrounder
@@ -221,7 +221,7 @@ def main(argv=None) -> int:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--level", default="moderate", choices=tuple(LEVELS))
     p.add_argument("--cases", type=int, default=10, help="the first N case files of the level")
-    p.add_argument("--case-dir", default="experiments/cases")
+    p.add_argument("--case-dir", default=str(DEFAULT_CASES))
     p.add_argument("--json", default=None, help="write the rows here (atomic)")
     p.add_argument("--scan", action="store_true",
                    help="the scan6 baseline's fused proposal per case instead of every view's")

@@ -21,7 +21,7 @@ import jax
 import numpy as np
 from rich.console import Console
 
-from apeg_mjx.cases import LEVELS, load_cases
+from apeg_mjx.cases import DEFAULT_CASES, LEVELS, load_cases
 from apeg_mjx.env import OUTCOME_NAMES
 from apeg_mjx.methods import METHOD_INDEX, METHODS
 from apeg_mjx.protocol import EvalConfig, LevelRunner, episode_ids
@@ -34,7 +34,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--level", default="moderate", choices=tuple(LEVELS))
-    p.add_argument("--case-dir", default="experiments/cases")
+    p.add_argument("--case-dir", default=str(DEFAULT_CASES))
     p.add_argument("--cases", type=int, nargs="+", default=[0], help="case indices of the level")
     p.add_argument("--method", default="scan6", choices=tuple(METHODS))
     p.add_argument("--round", type=int, default=0, help="the protocol round (episode keys)")

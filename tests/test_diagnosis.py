@@ -80,9 +80,9 @@ def test_breakdown_classes_add_up_to_the_evaluations_grasps(tmp_path):
     """grasp_failures.py on 2 small cases: every executed grasp gets one class, failures and
     successes add up, and (inside the script) the successes and grasps equal eval's own
     episode metrics of the same run."""
-    from apeg_mjx.cases import make_cases
+    from apeg_mjx.cases import CaseSetConfig, make_cases
 
-    make_cases(tmp_path / "cases" / "moderate", "moderate", 2, seed=3, objects=6)
+    make_cases(tmp_path / "cases" / "moderate", CaseSetConfig("moderate", 2, seed=3, objects=6))
     script = _load_script("grasp_failures")
     out = tmp_path / "out"
     assert script.main(["--levels", "moderate", "--methods", "joint_confidence", "fixed_view",

@@ -58,11 +58,11 @@ def eval_start(case_dir: pathlib.Path, devices: int) -> dict:
     """The first proposals of EVAL_CASES quick episodes (APeG's view choice, the grasp
     candidates, the policy's pick) with the episode batch over ``devices``, padded as
     ``run_level`` pads it."""
-    from apeg_mjx.cases import QUICK_LEVELS, make_cases
+    from apeg_mjx.cases import QUICK_LEVELS, CaseSetConfig, make_cases
     from apeg_mjx.protocol import EvalConfig, LevelRunner
     from apeg_mjx.sharding import put
 
-    scenes = make_cases(case_dir, "moderate", 2, 0, QUICK_LEVELS["moderate"])
+    scenes = make_cases(case_dir, CaseSetConfig("moderate", 2, 0, QUICK_LEVELS["moderate"]))
     runner = LevelRunner(scenes, EvalConfig(quick=True, policy=""), mesh=make_mesh(devices))
     n = EVAL_CASES + (-EVAL_CASES % devices)
     cases = np.arange(n) % len(scenes)
