@@ -35,10 +35,7 @@ def save_tree(path, tree, meta: dict | None = None) -> None:
         atomic_write_bytes(path, serialization.msgpack_serialize(out))
 
 
-def load_tree(path, template, shardings, what: str = "checkpoint"):
-    """``(tree, meta)`` from ``save_tree``'s file: every leaf of ``template`` must be in it at
-    its tree path with the same shape and dtype; placed with ``shardings`` (a prefix of the
-    tree). Errors name ``what``, the file and the bad array."""
+def _read(path, what: str) -> dict:
     path = pathlib.Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{what}: no file at {path}")
@@ -48,6 +45,21 @@ def load_tree(path, template, shardings, what: str = "checkpoint"):
         raise ValueError(f"{what}: {path} is not a readable checkpoint ({e})") from e
     if not isinstance(saved, dict):
         raise ValueError(f"{what}: {path} is not a checkpoint of arrays by tree path")
+    return saved
+
+
+def check_readable(path, what: str = "checkpoint") -> None:
+    """Errors as ``load_tree``'s for a missing or unreadable file, without a template (so
+    before anything is compiled)."""
+    _read(path, what)
+
+
+def load_tree(path, template, shardings, what: str = "checkpoint"):
+    """``(tree, meta)`` from ``save_tree``'s file: every leaf of ``template`` must be in it at
+    its tree path with the same shape and dtype; placed with ``shardings`` (a prefix of the
+    tree). Errors name ``what``, the file and the bad array."""
+    path = pathlib.Path(path)
+    saved = _read(path, what)
     meta = json.loads(saved.pop(META_KEY)) if META_KEY in saved else None
     keys, leaves, treedef = _paths(template)
     missing = [k for k in keys if k not in saved]

@@ -22,6 +22,7 @@ the cycles of that call).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import pathlib
 import sys
@@ -32,9 +33,14 @@ import jax
 from apeg_mjx import methods
 from apeg_mjx.cases import LEVELS, QUICK_LEVELS, CaseSetConfig, load_cases, make_cases
 from apeg_mjx.config import add_flags, cli_description, from_flags
-from apeg_mjx.io_utils import atomic_write_text, enable_jax_cache
+from apeg_mjx.io_utils import (
+    atomic_write_text,
+    check_writable_file,
+    enable_jax_cache,
+    prepare_output,
+)
 from apeg_mjx.metrics import read_episodes, summarize, write_episodes
-from apeg_mjx.protocol import EvalConfig, LevelRunner, run_level
+from apeg_mjx.protocol import EvalConfig, LevelRunner, load_policy, run_level
 from apeg_mjx.reports import figures, fmt_mean_std, table1_md, table2_md
 from apeg_mjx.sharding import DistConfig, agreed, initialize, is_main_process, make_mesh
 
@@ -46,18 +52,29 @@ def run(cfg: EvalConfig, progress: bool = True, actor_params=None,
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     out = pathlib.Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
+    if cfg.record and jax.process_count() > 1:
+        raise ValueError("--record: recordings are written by a single-process run; drop "
+                         "--record or run on one host")
+    # Every input the run needs is checked here, before anything compiles.
+    prepare_output(out, run_settings(cfg, actor_params))
+    if actor_params is None and cfg.policy_path and "apeg" in cfg.methods:
+        from apeg_mjx.dsac.agent import DSAC
+
+        load_policy(cfg.policy_path, DSAC().actor_template())
+    if cfg.record:
+        check_writable_file(pathlib.Path(cfg.record), "--record")
     csv_path = out / "episodes.csv"
     rows = read_episodes(csv_path)
     timing_all = {}
     tpath = out / "timing.json"
     if tpath.exists():
-        timing_all = json.loads(tpath.read_text())
+        try:
+            timing_all = json.loads(tpath.read_text())
+        except ValueError as e:
+            raise ValueError(f"{tpath} is not readable JSON ({e}); remove it to recompute "
+                             "the timings") from e
     recorder = None
     mesh = make_mesh(dist.devices)
-    if cfg.record and jax.process_count() > 1:
-        raise ValueError("--record: recordings are written by a single-process run; drop "
-                         "--record or run on one host")
     if cfg.record:
         from apeg_mjx.recording import Recorder
 
@@ -102,6 +119,8 @@ def run(cfg: EvalConfig, progress: bool = True, actor_params=None,
             ran = True  # a call always makes progress; later levels wait for the next one
             if is_main_process():  # tables too: a process killed in the next level loses none
                 write_episodes(csv_path, rows)
+                # the level's state goes only once the rows that replace it are on disk
+                (out / f"partial_{level}.msgpack").unlink(missing_ok=True)
                 _write_tables(out, cfg, rows, summarize(rows), timing_all, actor_params)
     if recorder is not None:  # nothing was left to run in the first level
         recorder.close()
@@ -111,6 +130,46 @@ def run(cfg: EvalConfig, progress: bool = True, actor_params=None,
     if is_main_process():
         _write_tables(out, cfg, rows, summary, timing_all, actor_params)
     return summary
+
+
+def run_settings(cfg: EvalConfig, actor_params=None) -> dict:
+    """Every setting that changes an episode of this run: recorded with its results
+    (``OUT/settings.json``), and a later call into the same folder must match it. Levels and
+    rounds may grow (finished (level, round) batches are kept); threads, time limit and
+    recording do not change an episode."""
+    import hashlib
+    import importlib.metadata
+
+    from apeg_mjx.assets.ur5e_robotiq import GripperConfig
+    from apeg_mjx.env import EnvConfig
+    from apeg_mjx.physics import resolve_impl
+
+    def digest(paths) -> str:
+        h = hashlib.sha256()
+        for p in paths:
+            h.update(p.name.encode() + b"\0" + p.read_bytes())
+        return h.hexdigest()[:16]
+
+    if "apeg" not in cfg.methods:
+        policy = None
+    elif actor_params is not None:
+        policy = "parameters passed by the caller"
+    else:
+        path = pathlib.Path(cfg.policy_path) if cfg.policy_path else None
+        policy = ("untrained initial parameters" if path is None
+                  else f"sha256:{digest([path])}" if path.is_file() else str(path))
+    if cfg.quick:
+        cases = f"made on the fly (--quick, seed {cfg.seed})"
+    else:
+        cases = {lv: digest(sorted((cfg.cases_path / lv).glob("case_*.txt")))
+                 for lv in LEVELS if (cfg.cases_path / lv).is_dir()}
+    env = dataclasses.asdict(EnvConfig(impl=resolve_impl(cfg.impl)))
+    env.pop("threads")
+    return {"package_version": importlib.metadata.version("apeg-mjx"),
+            "methods": sorted(cfg.methods), "policy": policy, "cases": cases,
+            "seed": cfg.seed, "noise": [cfg.noise_a, cfg.noise_b], "quick": cfg.quick,
+            "max_geom_pairs": cfg.max_geom_pairs, "env": env,
+            "gripper": dataclasses.asdict(GripperConfig())}
 
 
 def _write_tables(out: pathlib.Path, cfg: EvalConfig, rows, summary, timing_all,

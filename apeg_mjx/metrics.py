@@ -74,11 +74,20 @@ def summarize(rows) -> dict:
 
 
 def read_episodes(path: pathlib.Path) -> list[dict]:
-    """The episode rows of an ``episodes.csv`` (none if the file does not exist)."""
+    """The episode rows of an ``episodes.csv`` (none if the file does not exist); a file of
+    other columns or with a bad row is a ``ValueError`` naming it."""
     if not path.exists():
         return []
     with path.open(newline="") as f:
-        return list(csv.DictReader(f))
+        reader = csv.DictReader(f)
+        if tuple(reader.fieldnames or ()) != EPISODE_FIELDS:
+            raise ValueError(f"{path} is not an episodes file of this version (columns "
+                             f"{reader.fieldnames}, expected {list(EPISODE_FIELDS)})")
+        rows = list(reader)
+    for n, r in enumerate(rows, 2):
+        if None in r or any(r[k] in (None, "") for k in ("level", "round", "method")):
+            raise ValueError(f"{path}, line {n}: a cut or malformed row")
+    return rows
 
 
 def write_episodes(path: pathlib.Path, rows) -> None:

@@ -28,7 +28,6 @@ from apeg_mjx.physics import IMPLS, check_impl
 from apeg_mjx.sharding import (
     agreed,
     env_sharding,
-    is_main_process,
     make_mesh,
     put,
     replicated,
@@ -293,7 +292,7 @@ def run_level(level: str, scenes, cfg: EvalConfig, runner: LevelRunner, done_rou
 
     Past ``deadline`` (``time.perf_counter`` seconds) the batch's state after the last cycle
     goes to ``partial`` and None is returned; a later call with the same settings continues
-    from that file (and removes it when the level is done)."""
+    from that file (the caller removes it once the level's rows are written)."""
     from apeg_mjx.scene_gen.occlusion import target_occlusion
 
     occlusion = [target_occlusion(sc) for sc in scenes]
@@ -394,8 +393,6 @@ def run_level(level: str, scenes, cfg: EvalConfig, runner: LevelRunner, done_rou
                      "method": m, "instruction": sc.instruction, "keyword": sc.keyword,
                      "objects": len(sc.object_names), "initial_occlusion": occlusion[cases[e]],
                      **em})
-    if partial is not None and is_main_process():
-        partial.unlink(missing_ok=True)
     return rows
 
 

@@ -28,11 +28,16 @@ import jax
 import jax.numpy as jnp
 from flax import serialization
 
-from apeg_mjx.checkpoint import load_tree, save_tree
+from apeg_mjx.checkpoint import check_readable, load_tree, save_tree
 from apeg_mjx.config import add_flags, cli_description, from_flags
 from apeg_mjx.dsac.agent import DSACConfig
 from apeg_mjx.env import EnvConfig, compact_state, expand_state
-from apeg_mjx.io_utils import atomic_write_bytes, atomic_write_text, enable_jax_cache
+from apeg_mjx.io_utils import (
+    atomic_write_bytes,
+    atomic_write_text,
+    check_writable_file,
+    enable_jax_cache,
+)
 from apeg_mjx.loop import LoopConfig
 from apeg_mjx.reports import fmt_mean_std, learning_curve
 from apeg_mjx.sharding import DistConfig, agreed, initialize, is_main_process, make_mesh, to_host
@@ -57,9 +62,17 @@ def _check_resume_config(out: pathlib.Path, record: dict) -> None:
     path = out / "config.json"
     if not path.exists():
         raise FileNotFoundError(f"--resume: {path} is missing; is {out} a training folder?")
-    saved = json.loads(path.read_text())
+    try:
+        saved = json.loads(path.read_text())
+    except ValueError as e:
+        raise ValueError(f"--resume: {path} is not readable JSON ({e})") from e
     for group, fields in record.items():
         for k, v in fields.items():
+            if k not in saved.get(group, {}):
+                raise ValueError(f"--resume: {path} has no setting {group}.{k}: the run was "
+                                 "made by an older version of apeg-mjx, whose checkpoint this "
+                                 "version cannot continue; start a new --out (or resume it "
+                                 "with the version that made it)")
             old = saved.get(group, {}).get(k)
             if json.loads(json.dumps(v)) != old:
                 raise ValueError(f"--resume: {group}.{k} is {v!r} but the run in {out} used "
@@ -121,8 +134,15 @@ def run(cfg: TrainConfig, dsac: DSACConfig = DSACConfig(), loop_cfg: LoopConfig 
 
     out = pathlib.Path(cfg.out)
     record = _config_record(cfg, dsac, loop_cfg, env_cfg)
+    # Every input the run needs is checked here, before anything compiles.
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file, not a folder")
+    check_writable_file(out / CHECKPOINT, "--out")
+    for tmp in out.glob(".*.tmp"):  # an atomic write killed before its rename
+        tmp.unlink(missing_ok=True)
     if cfg.resume:
         _check_resume_config(out, record)
+        check_readable(out / CHECKPOINT, "--resume")
     elif (out / CHECKPOINT).exists():
         raise FileExistsError(f"{out / CHECKPOINT} exists: pass --resume to continue that run, "
                               "or choose another --out")
@@ -159,11 +179,13 @@ def run(cfg: TrainConfig, dsac: DSACConfig = DSACConfig(), loop_cfg: LoopConfig 
             out_of_time = agreed(cfg.time_limit > 0
                                   and time.perf_counter() - t_loop > cfg.time_limit)
             if (it + 1) % cfg.checkpoint_every == 0 or it + 1 == cfg.iterations or out_of_time:
-                save_checkpoint(out, carry)
+                # Metrics first: a kill before the checkpoint leaves rows past it, which a
+                # resume drops; the other order would leave a gap.
                 if is_main_process():
                     write_metrics(out, rows)
-                    if cfg.plot:
-                        learning_curve(out / CURVE, rows)
+                save_checkpoint(out, carry)
+                if is_main_process() and cfg.plot:
+                    learning_curve(out / CURVE, rows)
             if out_of_time:
                 bar.console.print(f"time limit {cfg.time_limit:.0f} s reached after iteration "
                                   f"{it + 1}; continue with --resume")
