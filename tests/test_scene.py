@@ -166,3 +166,56 @@ def test_bad_case_file_names_file_and_line(moderate_scene, tmp_path, mutate, mes
 def test_scene_rejects_inconsistent_fields(moderate_scene):
     with pytest.raises(ValueError, match="poses has shape"):
         dataclasses.replace(moderate_scene, poses=moderate_scene.poses[:3])
+
+
+def _edited_case(tmp_path, edit):
+    src = (DEFAULT_CASES_SMALL / "case_00.txt").read_text().splitlines()
+    path = tmp_path / "case.txt"
+    path.write_text("\n".join(edit(src)) + "\n")
+    return path
+
+
+DEFAULT_CASES_SMALL = (__import__("pathlib").Path(__file__).parent / "data" / "cases_small"
+                       / "severe")
+
+
+def _object_line(lines, k=0):
+    return next(i for i, s in enumerate(lines) if len(s.split()) == 8 and not s.startswith("#")) + k
+
+
+def _with(lines, i, text):
+    return lines[:i] + [text] + lines[i + 1:]
+
+
+def _at_height(lines, z):
+    i = _object_line(lines)
+    return _with(lines, i, " ".join(lines[i].split()[:3]) + f" {z} 1 0 0 0")
+
+
+@pytest.mark.parametrize("edit,message", [
+    (lambda L: [("# keyword: spaceship" if s.startswith("# keyword") else s) for s in L],
+     "keyword 'spaceship' is not one of the catalog's"),
+    (lambda L: _with(L, _object_line(L) - 1, "0 1 2"), r"target ids \[0, 1, 2\] are not the "
+     "objects matching"),
+    (lambda L: _at_height(L, 100),
+     r"is not over the 0.4 m workspace"),
+    (lambda L: _at_height(L, -0.05),
+     r"between the table and 1.0 m"),
+    (lambda L: L[:-1], r"7 object lines, but its settings header says 8 objects"),
+])
+def test_bad_case_files_are_refused_by_line(tmp_path, edit, message):
+    from apeg_mjx.scene_gen.case_file import CaseFileError
+
+    with pytest.raises(CaseFileError, match=message):
+        read_case(_edited_case(tmp_path, edit))
+
+
+def test_a_name_the_case_format_cannot_hold_is_refused():
+    import dataclasses
+
+    from apeg_mjx.scene_gen.case_file import CaseFileError
+
+    scene = read_case(DEFAULT_CASES_SMALL / "case_00.txt")
+    bad = dataclasses.replace(scene, object_names=("#box",) + scene.object_names[1:])
+    with pytest.raises(CaseFileError, match="'#box' cannot go into a case file"):
+        format_case(bad)

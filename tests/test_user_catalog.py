@@ -87,3 +87,23 @@ def test_bad_metadata_file(tmp_path):
     (tmp_path / "catalog.json").write_text("{not json")
     with pytest.raises(CatalogError, match="not valid JSON"):
         load_user_catalog(tmp_path)
+
+
+BOX = {"b.stl": trimesh.creation.box((0.04, 0.03, 0.02))}
+NAN_OBJ = (b"v 0 0 0\nv 0.04 0 0\nv 0 0.04 0\nv nan 0 0.04\n"
+           b"f 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n")
+
+
+@pytest.mark.parametrize("meshes,entry,message", [
+    (BOX, _entry("b.stl", "b", keywords="ycb"), r"keywords must be a list of words.*'ycb'"),
+    (BOX, _entry("b.stl", "b", functions="eat"), r"functions must be a list of words.*'eat'"),
+    (BOX, _entry("b.stl", "b", concave="false"), r"concave must be true or false, got 'false'"),
+    (BOX, _entry("b.stl", "#box"), r"name '#box' must be letters"),
+    (BOX, _entry("b.stl", "b", density="heavy"), "scale and density must be numbers"),
+    ({"n.obj": NAN_OBJ}, _entry("n.obj", "n"), r"n.obj: 1 vertices are not finite"),
+])
+def test_strings_where_lists_or_booleans_belong_and_bad_vertices_are_refused(
+        tmp_path, meshes, entry, message):
+    folder = _folder(tmp_path, meshes, [entry])
+    with pytest.raises(CatalogError, match=message):
+        load_user_catalog(folder)

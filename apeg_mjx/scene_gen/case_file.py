@@ -18,6 +18,7 @@ Floats are written with 17 significant digits, so a case loads back to exactly t
 
 from __future__ import annotations
 
+import json
 import pathlib
 
 import numpy as np
@@ -34,7 +35,18 @@ class CaseFileError(ValueError):
     """A case file that cannot be read: names the file, the line and the problem."""
 
 
+# An object's pose must be finite, above the table (z = 0) and over the workspace (this far past
+# its edge at most: settled objects rest inside it), and lower than this (m).
+EDGE_TOLERANCE = 0.05
+MAX_HEIGHT = 1.0
+
+
 def format_case(scene: Scene) -> str:
+    """The case file text of ``scene``; a model name the format cannot hold is refused."""
+    for name in scene.object_names:
+        if not name or name.startswith("#") or any(c.isspace() for c in name):
+            raise CaseFileError(f"object model name {name!r} cannot go into a case file (one "
+                                "word, not starting with '#')")
     lines = [MAGIC, f"# keyword: {scene.keyword}", f"# workspace_size: {scene.workspace_size!r}",
              f"# settings: {scene.settings}", scene.instruction,
              " ".join(str(t) for t in scene.target_ids)]
@@ -104,9 +116,30 @@ def read_case(path, catalog: Catalog | None = None) -> Scene:
         raise CaseFileError(f"case file {path}, line {tline}: target ids {bad} outside "
                             f"[0, {len(names) - 1}]")
     keyword = headers.get("keyword") or parse_keyword(instruction, catalog)
+    if keyword not in catalog.keywords:
+        raise CaseFileError(f"case file {path}: keyword {keyword!r} is not one of the catalog's "
+                            f"({len(catalog.keywords)} keywords, e.g. banana, fruit, yellow)")
+    matching = tuple(i for i, n in enumerate(names) if catalog[n].matches(keyword))
+    if not targets or tuple(sorted(targets)) != matching:
+        raise CaseFileError(f"case file {path}, line {tline}: target ids {list(targets)} are not "
+                            f"the objects matching keyword {keyword!r} ({list(matching)})")
     try:
         workspace = float(headers.get("workspace_size", "0.4"))
     except ValueError:
         raise CaseFileError(f"case file {path}: workspace_size header is not a number") from None
+    reach = 0.5 * workspace + EDGE_TOLERANCE
+    for (lineno, _), pose in zip(body[2:], poses):
+        x, y, z = pose[:3]
+        if not (abs(x) <= reach and abs(y) <= reach and 0.0 <= z <= MAX_HEIGHT):
+            raise CaseFileError(f"case file {path}, line {lineno}: position {pose[:3]} is not "
+                                f"over the {workspace} m workspace (|x|, |y| <= {reach:g}) "
+                                f"between the table and {MAX_HEIGHT} m")
+    try:
+        settings = json.loads(headers.get("settings", "{}"))
+    except ValueError:
+        raise CaseFileError(f"case file {path}: the settings header is not JSON") from None
+    if isinstance(settings, dict) and settings.get("objects", len(names)) != len(names):
+        raise CaseFileError(f"case file {path}: {len(names)} object lines, but its settings "
+                            f"header says {settings['objects']} objects (a cut file?)")
     return Scene(instruction, keyword, tuple(names), np.array(poses), targets, workspace,
                  headers.get("settings", "{}"))

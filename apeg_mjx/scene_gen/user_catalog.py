@@ -41,11 +41,16 @@ def load_mesh_file(path: pathlib.Path, scale: float = 1.0) -> trimesh.Trimesh:
     if not path.is_file():
         raise CatalogError(f"mesh file {path}: does not exist")
     try:
-        mesh = trimesh.load(str(path), force="mesh", process=True)
+        mesh = trimesh.load(str(path), force="mesh", process=False)
     except Exception as e:  # trimesh raises many kinds on bad files
         raise CatalogError(f"mesh file {path}: unreadable ({type(e).__name__}: {e})") from e
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0 or len(mesh.vertices) < 4:
         raise CatalogError(f"mesh file {path}: empty (no triangles)")
+    bad = np.flatnonzero(~np.all(np.isfinite(mesh.vertices), axis=1))
+    if len(bad):  # trimesh's processing would drop them silently
+        raise CatalogError(f"mesh file {path}: {len(bad)} vertices are not finite numbers "
+                           f"(first: vertex {int(bad[0])})")
+    mesh.process()
     mesh.apply_scale(scale)
     if not mesh.is_watertight:
         mesh.merge_vertices()
@@ -80,12 +85,28 @@ def _entry_model(folder: pathlib.Path, meta_path: pathlib.Path, k: int, entry) -
     if missing or unknown:
         raise CatalogError(f"{where}: missing fields {missing}, unknown fields {unknown}; "
                            f"required {_REQUIRED}, optional {_OPTIONAL}")
+    for name in ("functions", "keywords"):
+        value = entry.get(name, [])
+        if not isinstance(value, list) or not all(isinstance(w, str) and w for w in value):
+            raise CatalogError(f"{where}: {name} must be a list of words, e.g. [\"eat\"], got "
+                               f"{value!r}")
+    for name in _REQUIRED:
+        if not isinstance(entry[name], str) or not entry[name].strip():
+            raise CatalogError(f"{where}: {name} must be a non-empty string, got {entry[name]!r}")
+    if "concave" in entry and not isinstance(entry["concave"], bool):
+        raise CatalogError(f"{where}: concave must be true or false, got {entry['concave']!r}")
+    if not all(c.isalnum() or c in "_-." for c in entry["name"]) or entry["name"][0] == "#":
+        raise CatalogError(f"{where}: name {entry['name']!r} must be letters, digits, '_', '-' "
+                           "or '.' (case files hold it as one word)")
     path = folder / str(entry["file"])
     if path.suffix.lower() not in MESH_SUFFIXES:
         raise CatalogError(f"{where}: file {path.name!r} is not one of {MESH_SUFFIXES}")
     try:
         scale = float(entry.get("scale", 1.0))
         density = float(entry.get("density", 500.0))
+        if isinstance(entry.get("scale"), (bool, str)) or isinstance(entry.get("density"),
+                                                                     (bool, str)):
+            raise TypeError
     except (TypeError, ValueError):
         raise CatalogError(f"{where}: scale and density must be numbers") from None
     if not 1e-5 <= scale <= 1e3:
