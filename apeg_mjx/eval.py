@@ -12,11 +12,11 @@ as grasp attempts. Metrics per episode: TSR (target grasped), AGM (grasp attempt
 generation, measured on one env, plus the simulated motion time), and the initial target
 occlusion rate. Outputs go to ``--out`` atomically: ``episodes.csv``, ``table1.md``,
 ``table2.md``, ``fig5_tsr_vs_occlusion.png``, ``fig4_outcomes.png``, ``timing.json``;
-finished (level, round) batches are not rerun after an interrupt, and with ``--time-limit`` a
-level cut short keeps its batch's state (``partial_<level>.msgpack``) for the next call to
-continue, to the same results: every episode's random keys come from its (round, method, case)
-alone. ``--record FILE.rrd`` writes a rerun recording of chosen episodes (of a continued level:
-the cycles of that call).
+finished (level, round) batches are not rerun after an interrupt; an unfinished level's batch
+state is kept after every cycle (``partial_<level>.msgpack``), so the same command continues a
+level cut short by ``--time-limit`` or killed, to the same results: every episode's random keys
+come from its (round, method, case) alone. ``--record FILE.rrd`` writes a rerun recording of
+chosen episodes (of a continued level: the cycles of that call).
 """
 
 from __future__ import annotations
@@ -87,7 +87,10 @@ def run(cfg: EvalConfig, progress: bool = True, actor_params=None,
         for i, level in enumerate(cfg.levels):
             done = {int(r["round"]) for r in rows if r["level"] == level}
             if len(done) >= cfg.num_rounds:
-                continue  # finished before an interrupt: not rerun
+                # finished before an interrupt: not rerun (a kill after its rows were written
+                # may have left its batch state)
+                (out / f"partial_{level}.msgpack").unlink(missing_ok=True)
+                continue
             if ran and deadline is not None and agreed(time.perf_counter() > deadline):
                 stopped = (f"time limit {cfg.time_limit:g} s reached before the {level} level; "
                            "run the same command again to continue")

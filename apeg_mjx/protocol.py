@@ -290,8 +290,8 @@ def run_level(level: str, scenes, cfg: EvalConfig, runner: LevelRunner, done_rou
     """Every method x every round not in ``done_rounds`` x every case: one batch of envs
     (its programs compiled first, ``log`` told how long each took).
 
-    Past ``deadline`` (``time.perf_counter`` seconds) the batch's state after the last cycle
-    goes to ``partial`` and None is returned; a later call with the same settings continues
+    The batch's state after each cycle goes to ``partial``; past ``deadline``
+    (``time.perf_counter`` seconds) None is returned; a later call with the same settings continues
     from that file (the caller removes it once the level's rows are written)."""
     from apeg_mjx.scene_gen.occlusion import target_occlusion
 
@@ -373,12 +373,13 @@ def run_level(level: str, scenes, cfg: EvalConfig, runner: LevelRunner, done_rou
         log(f"{level}: cycle {k + 1}/{A} in {time.perf_counter() - t_cycle:.1f} s, "
             f"target grasped in {int(logs['target'][:k + 1, :n_real].any(0).sum())} of "
             f"{n_real} episodes")
-        if (deadline is not None and k + 1 < A and partial is not None
-                and agreed(time.perf_counter() > deadline)):
+        if partial is not None and k + 1 < A:
+            # After every cycle: a kill at any moment loses at most the cycle in flight.
             save_tree(partial, (compact_state(st), prop),
                       {"settings": meta, "cycle": k + 1,
                        "logs": {n: v.tolist() for n, v in logs.items()}})
-            return None
+            if deadline is not None and agreed(time.perf_counter() > deadline):
+                return None
     rows = []
     for e in range(n_real):
         m = methods[meth[e]]

@@ -141,7 +141,8 @@ def test_bad_flags_are_clear_errors(capsys, tmp_path):
     assert "argument --methods: invalid choice: 'magic'" in capsys.readouterr().err
     with pytest.raises(ValueError, match="EvalConfig.methods: 'magic' is not one of"):
         EvalConfig(methods=("apeg", "magic"))
-    assert main(["--cases", "/nonexistent", "--levels", "moderate", "--out", "/tmp/x"]) == 2
+    assert main(["--cases", "/nonexistent", "--levels", "moderate",
+                 "--out", str(tmp_path / "x")]) == 2
     assert "no case files" in capsys.readouterr().err
     assert main(["--time-limit", "-1"]) == 2
     assert "EvalConfig.time_limit" in capsys.readouterr().err
@@ -151,3 +152,37 @@ def test_bad_flags_are_clear_errors(capsys, tmp_path):
 
     with pytest.raises(ValueError, match="policy.msgpack is not an actor checkpoint"):
         load_policy(str(bad), {"params": {}})
+
+
+@pytest.mark.slow
+def test_an_evaluation_killed_at_random_moments_ends_with_the_same_episodes(quick_run, tmp_path):
+    """The quick evaluation killed (SIGKILL) three times at random moments and restarted each
+    time ends with the episodes of the uninterrupted run (compute times aside, which are
+    measured anew by each call)."""
+    import random
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    ref_out, _, _ = quick_run
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "apeg_mjx.eval", "--quick", "--levels", "moderate",
+           "--rounds", "1", "--out", str(out)]
+    rng = random.Random(0)
+    for _ in range(3):
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        time.sleep(rng.uniform(5.0, 60.0))
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=QUICK_TIMEOUT_S)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert not (out / "partial_moderate.msgpack").exists() and not list(out.glob(".*.tmp"))
+    timed = {"compute_time_s", "act_s"}
+
+    def rows(folder):
+        with (folder / "episodes.csv").open() as f:
+            return [{k: v for k, v in r.items() if k not in timed} for r in csv.DictReader(f)]
+
+    assert rows(out) == rows(ref_out)

@@ -86,3 +86,40 @@ def test_shared_loop_serves_another_batch_size_and_rejects_other_settings():
         Trainer(dataclasses.replace(cfg, objects=3), loop=first.loop)
     with pytest.raises(ValueError, match="EnvConfig"):
         Trainer(cfg, env_cfg=EnvConfig(lift_height=0.12), loop=first.loop)
+
+
+@pytest.mark.slow
+def test_training_killed_at_random_moments_ends_with_the_same_parameters_and_metrics(straight,
+                                                                                   tmp_path):
+    """The run of ``straight`` as the command, killed (SIGKILL) three times at random moments
+    and continued each time (``--resume`` once a checkpoint exists), ends with the same policy
+    and one metrics line per iteration, equal to the uninterrupted run's (timings aside)."""
+    import random
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    ref, _, ref_rows, _ = straight
+    out = tmp_path / "killed"
+    flags = [f"--{k.replace('_', '-')}={v}" for k, v in TINY.items()]
+    cmd = [sys.executable, "-m", "apeg_mjx.train", *flags, "--iterations=3", "--out", str(out)]
+
+    def command():
+        return cmd + (["--resume"] if (out / CHECKPOINT).exists() else [])
+
+    rng = random.Random(1)
+    for _ in range(3):
+        proc = subprocess.Popen(command(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        time.sleep(rng.uniform(5.0, 45.0))
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    done = subprocess.run(command(), capture_output=True, text=True, timeout=1800)
+    assert done.returncode == 0 or "nothing to do" in done.stderr, done.stderr[-3000:]
+    assert (out / POLICY).read_bytes() == (ref / POLICY).read_bytes()
+    timed = {"seconds", "env_steps_per_s"}
+    lines = [json.loads(x) for x in (out / METRICS).read_text().splitlines()]
+    assert [{k: v for k, v in r.items() if k not in timed} for r in lines] == [
+        {k: v for k, v in r.items() if k not in timed} for r in ref_rows]
+    assert not list(out.glob(".*.tmp"))
