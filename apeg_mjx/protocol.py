@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from apeg_mjx.assets.ur5e_robotiq import DEPTH_NOISE
 from apeg_mjx.cases import DEFAULT_CASES, LEVELS
 from apeg_mjx.checkpoint import load_tree, save_tree
 from apeg_mjx.config import check_range, field
@@ -59,8 +60,8 @@ class EvalConfig:
     impl: str = field("auto", "physics backend: c (MuJoCo C on host threads), jax (MJX), warp "
                       "(MJX-Warp), auto (c)", choices=IMPLS)
     threads: int = field(0, "CPU threads of the c backend (0 = all cores)")
-    noise_a: float = field(0.0005, "depth noise std at 0 m, m")
-    noise_b: float = field(0.0025, "depth noise std growth, 1/m (std = a + b z^2)")
+    noise_a: float = field(DEPTH_NOISE[0], "depth noise std at 0 m, m")
+    noise_b: float = field(DEPTH_NOISE[1], "depth noise std growth, 1/m (std = a + b z^2)")
     record: str = field("", "write a rerun recording (.rrd) of chosen episodes to this file")
     record_episodes: int = field(1, "episodes recorded per method in the first level and round")
     seed: int = field(0, "noise and random-view seed")

@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from apeg_mjx.assets.ur5e_robotiq import DEPTH_NOISE
 from apeg_mjx.config import check_choice, check_range, field
 from apeg_mjx.dsac import replay
 from apeg_mjx.dsac.agent import DSAC, AgentState, DSACConfig
@@ -48,6 +49,8 @@ class TrainConfig:
     epsilon_final: float = field(0.1, "exploration toward the most confident candidate after "
                                  "warm-up")
     max_geom_pairs: int = field(64, "MJX broadphase limit (0 = unlimited)")
+    noise_a: float = field(DEPTH_NOISE[0], "depth noise std at 0 m, m (eval's by default)")
+    noise_b: float = field(DEPTH_NOISE[1], "depth noise std growth, 1/m (std = a + b z^2)")
     checkpoint_every: int = field(4, "iterations between checkpoints")
     seed: int = field(0, "makes the run reproducible (scenes, policy, envs)")
     out: str = field("runs/train", "folder for metrics, curve, checkpoints")
@@ -76,6 +79,8 @@ class TrainConfig:
         check_range("TrainConfig.warmup_iterations", self.warmup_iterations, 0, 10 ** 7)
         check_range("TrainConfig.epsilon_final", self.epsilon_final, 0.0, 1.0)
         check_range("TrainConfig.max_geom_pairs", self.max_geom_pairs, 0, 4096)
+        check_range("TrainConfig.noise_a", self.noise_a, 0.0, 0.1)
+        check_range("TrainConfig.noise_b", self.noise_b, 0.0, 0.1)
         check_range("TrainConfig.checkpoint_every", self.checkpoint_every, 1, 10 ** 7)
         check_range("TrainConfig.time_limit", self.time_limit, 0.0, 1e7)
         check_range("TrainConfig.compile_workers", self.compile_workers, 0, 64)
@@ -132,6 +137,7 @@ class Trainer:
                  mesh=None, loop: ClosedLoop | None = None):
         """``loop``: another Trainer's, built with the same scene and env settings: shares its
         scenes and the traces of its nested jits (a batch-size sweep traces MJX once)."""
+        from apeg_mjx.assets.ur5e_robotiq import CameraConfig
         from apeg_mjx.world import build_world
 
         self.cfg = cfg
@@ -145,13 +151,18 @@ class Trainer:
                                     buffer=replay.ReplayBuffer(E, R, R), rng=R, iteration=R)
         if loop is None:
             scenes = make_scenes(cfg, cfg.scenes + cfg.eval_scenes)
-            world = build_world(scenes[0], max_geom_pairs=cfg.max_geom_pairs)
+            cam = CameraConfig(noise_a=cfg.noise_a, noise_b=cfg.noise_b)
+            world = build_world(scenes[0], cam, max_geom_pairs=cfg.max_geom_pairs)
             loop = ClosedLoop.build(world, scenes, env_cfg, loop_cfg)
         elif (loop.env.bank_qpos.shape[0] != cfg.scenes + cfg.eval_scenes
               or loop.env.world.num_objects != cfg.objects):
             raise ValueError(f"Trainer(loop=...): the loop holds {loop.env.bank_qpos.shape[0]} "
                              f"scenes of {loop.env.world.num_objects} objects, the config "
                              f"needs {cfg.scenes + cfg.eval_scenes} of {cfg.objects}")
+        elif (loop.env.world.camera.noise_a, loop.env.world.camera.noise_b) != (
+                cfg.noise_a, cfg.noise_b):
+            raise ValueError("Trainer(loop=...): the loop's camera draws other depth noise "
+                             f"than TrainConfig.noise_a / noise_b ({cfg.noise_a}, {cfg.noise_b})")
         elif loop.cfg != loop_cfg or loop.env.cfg != env_cfg:
             raise ValueError("Trainer(loop=...): the loop was built with other LoopConfig / "
                              f"EnvConfig settings ({loop.cfg}, {loop.env.cfg}) than this "

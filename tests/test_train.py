@@ -45,6 +45,24 @@ def test_short_run_trains_and_writes_its_files(straight):
         assert 0 <= r["grasp_successes"] <= r["grasps"] <= 2
 
 
+def test_training_draws_eval_depth_noise_by_default(straight):
+    """The training envs' observations carry the evaluation's depth noise (std a + b z^2)."""
+    from apeg_mjx.assets.ur5e_robotiq import DEPTH_NOISE
+    from apeg_mjx.trainer import Trainer
+
+    _, carry, _, _ = straight
+    assert (TrainConfig().noise_a, TrainConfig().noise_b) == DEPTH_NOISE
+    env = Trainer(TrainConfig(**TINY)).loop.env  # the same loop settings as straight's
+    clean = jax.jit(jax.vmap(lambda d: env.observe(d).depth))(carry.env.data)
+    noisy = np.asarray(carry.env.obs.depth)
+    both = (noisy > 0) & (np.asarray(clean) > 0)
+    diff = (noisy - np.asarray(clean))[both]
+    z = np.asarray(clean)[both]
+    expected = DEPTH_NOISE[0] + DEPTH_NOISE[1] * z ** 2
+    assert both.sum() > 1000
+    assert 0.7 < np.std(diff) / np.sqrt(np.mean(expected ** 2)) < 1.3
+
+
 def test_resume_gives_the_uninterrupted_result(straight, tmp_path):
     out, carry, _, _ = straight
     run(TrainConfig(iterations=2, out=str(tmp_path), **TINY), progress=False)

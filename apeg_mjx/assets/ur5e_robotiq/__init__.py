@@ -62,6 +62,11 @@ ARM_ARMATURE = 1.0e4  # kg m^2 on each arm joint: the arm is driven kinematicall
 JOINT_SPEED_LIMIT = np.full(6, np.pi)
 
 
+# The depth noise training and evaluation draw by default (std a + b z^2: m, 1/m), a D435-like
+# stereo camera at the wrist's working distances.
+DEPTH_NOISE = (0.0005, 0.0025)
+
+
 @dataclasses.dataclass(frozen=True)
 class CameraConfig:
     """The wrist depth camera (D435-like). Lengths in metres, angles in degrees."""
