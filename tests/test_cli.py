@@ -4,6 +4,7 @@ import subprocess
 import sys
 
 import mujoco
+import pytest
 
 
 def _run(*args):
@@ -11,6 +12,7 @@ def _run(*args):
                           capture_output=True, text=True)
 
 
+@pytest.mark.slow
 def test_scene_command_writes_loadable_deterministic_files(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     for out in (a, b):

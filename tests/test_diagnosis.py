@@ -48,6 +48,7 @@ def _traced_box_grasps(pad_friction: float):
     return traces, outcome, GraspDiagnosis(world, env.grasp_phase_steps(), env.cfg.lift_success)
 
 
+@pytest.mark.slow
 def test_a_held_box_is_a_success_aimed_at():
     traces, outcome, diag = _traced_box_grasps(1.0)
     assert np.all(outcome == SUCCESS)
@@ -76,6 +77,7 @@ def _load_script(name):
     return mod
 
 
+@pytest.mark.slow
 def test_breakdown_classes_add_up_to_the_evaluations_grasps(tmp_path):
     """grasp_failures.py on 2 small cases: every executed grasp gets one class, failures and
     successes add up, and (inside the script) the successes and grasps equal eval's own

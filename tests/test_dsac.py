@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from apeg_mjx.dsac import losses
 
@@ -78,6 +79,7 @@ def _bandit_batch(rng, B, K, canonical):
     return obs, jnp.clip(0.5 + 9.0 * x, 0.02, 0.98)
 
 
+@pytest.mark.slow
 def test_policy_learns_the_best_candidate_of_a_bandit():
     from apeg_mjx.dsac.agent import DSAC, DSACConfig
     from apeg_mjx.dsac.networks import canonical_grasp_points

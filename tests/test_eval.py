@@ -11,6 +11,8 @@ from apeg_mjx.methods import METHODS
 from apeg_mjx.metrics import episode_metrics, summarize
 from apeg_mjx.protocol import EvalConfig
 
+pytestmark = pytest.mark.slow  # compiles the closed loop / runs whole evaluations or trainings
+
 
 def test_episode_metrics_match_a_hand_made_log():
     # failed grasp, wrong object lifted, infeasible, target lifted, (a cycle after the end)

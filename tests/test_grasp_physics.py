@@ -20,7 +20,7 @@ SEEDS = 10
 OBJECTS = ("block_red", "can_soda")
 
 
-@pytest.fixture(scope="module", params=["c", "jax"])
+@pytest.fixture(scope="module", params=["c", pytest.param("jax", marks=pytest.mark.slow)])
 def isolated_run(request):
     """The pipeline's top candidate on every isolated pose, on each physics backend."""
     from apeg_mjx.env import EnvConfig

@@ -159,7 +159,7 @@ def _box_env(impl: str):
     return BatchedGraspEnv(GraspEnv(world, bank_q, bank_t, EnvConfig(impl=impl)))
 
 
-@pytest.fixture(scope="session", params=["c", "jax"])
+@pytest.fixture(scope="session", params=["c", pytest.param("jax", marks=pytest.mark.slow)])
 def box_env(request):
     """The isolated 4 cm box, 2 envs, on each physics backend."""
     return _box_env(request.param)

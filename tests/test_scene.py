@@ -56,6 +56,7 @@ def test_targets_are_every_matching_object(moderate_scene, severe_scene, catalog
                    for t in language.templates_for(scene.keyword))
 
 
+@pytest.mark.slow
 def test_severe_clutter_hides_the_target_more():
     """Same objects and seeds 0-3: severe placement leaves the targets more occluded from above."""
     rates = {c: [target_occlusion(generate_scene(SceneConfig(objects=30, seed=k, clutter=c,

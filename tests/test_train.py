@@ -9,6 +9,8 @@ import pytest
 
 from apeg_mjx.train import CHECKPOINT, CURVE, METRICS, POLICY, TrainConfig, main, run
 
+pytestmark = pytest.mark.slow  # compiles the closed loop / runs whole evaluations or trainings
+
 TINY = dict(num_envs=2, objects=2, scenes=2, eval_scenes=1, updates_per_iteration=1,
             batch_size=2, replay_capacity=16, warmup_iterations=1, checkpoint_every=1,
             eval_rounds=0)
