@@ -54,10 +54,8 @@ def check_readable(path, what: str = "checkpoint") -> None:
     _read(path, what)
 
 
-def load_tree(path, template, shardings, what: str = "checkpoint"):
-    """``(tree, meta)`` from ``save_tree``'s file: every leaf of ``template`` must be in it at
-    its tree path with the same shape and dtype; placed with ``shardings`` (a prefix of the
-    tree). Errors name ``what``, the file and the bad array."""
+def _restore(path, template, what: str):
+    """The file's arrays in ``template``'s order, checked, its tree structure and meta."""
     path = pathlib.Path(path)
     saved = _read(path, what)
     meta = json.loads(saved.pop(META_KEY)) if META_KEY in saved else None
@@ -75,4 +73,18 @@ def load_tree(path, template, shardings, what: str = "checkpoint"):
             raise ValueError(f"{what}: array {k} of {path} is {x.dtype}{list(x.shape)}, this "
                              f"configuration needs {ref.dtype}{list(ref.shape)}")
         restored.append(x)
+    return restored, treedef, meta
+
+
+def check_tree(path, template, what: str = "checkpoint") -> None:
+    """``load_tree``'s checks (paths, shapes, dtypes) against a ``template`` that may hold
+    ``jax.ShapeDtypeStruct`` leaves (``jax.eval_shape``: nothing compiled), nothing placed."""
+    _restore(path, template, what)
+
+
+def load_tree(path, template, shardings, what: str = "checkpoint"):
+    """``(tree, meta)`` from ``save_tree``'s file: every leaf of ``template`` must be in it at
+    its tree path with the same shape and dtype; placed with ``shardings`` (a prefix of the
+    tree). Errors name ``what``, the file and the bad array."""
+    restored, treedef, meta = _restore(path, template, what)
     return put(jax.tree_util.tree_unflatten(treedef, restored), shardings), meta

@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 from flax import serialization
 
-from apeg_mjx.checkpoint import check_readable, load_tree, save_tree
+from apeg_mjx.checkpoint import check_readable, check_tree, load_tree, save_tree
 from apeg_mjx.config import add_flags, cli_description, from_flags
 from apeg_mjx.dsac.agent import DSACConfig
 from apeg_mjx.env import EnvConfig, compact_state, expand_state
@@ -148,6 +148,9 @@ def run(cfg: TrainConfig, dsac: DSACConfig = DSACConfig(), loop_cfg: LoopConfig 
                               "or choose another --out")
     t0 = time.perf_counter()
     trainer = _trainer(cfg, dsac, loop_cfg, env_cfg, record, dist.devices)
+    if cfg.resume:  # the checkpoint's arrays against the carry's shapes (traced, not compiled)
+        shapes = jax.eval_shape(trainer.init, jax.random.PRNGKey(cfg.seed))
+        check_tree(out / CHECKPOINT, shapes.replace(env=compact_state(shapes.env)), "--resume")
     trainer.compile(cfg.compile_workers, heldout=cfg.eval_rounds > 0,
                     log=print if progress else lambda *a: None)
     carry = trainer.init(jax.random.PRNGKey(cfg.seed))

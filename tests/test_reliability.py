@@ -113,3 +113,25 @@ def test_train_resume_of_missing_or_garbage_checkpoint_fails_before_the_compile(
     assert train_cli.main(["--out", str(out), "--resume"]) == 2
     assert "has no setting loop.declutter_radius: the run was made by an older version" in (
         capsys.readouterr().err)
+
+
+def test_train_resume_of_a_checkpoint_of_other_shapes_fails_before_the_compile(
+        tmp_path, capsys, monkeypatch):
+    from apeg_mjx.checkpoint import save_tree
+
+    def refuse(*a, **kw):
+        raise AssertionError("reached the compile")
+
+    monkeypatch.setattr(train_cli.Trainer, "compile", refuse)
+    tiny = dict(num_envs=2, objects=2, scenes=2, eval_scenes=1, batch_size=2,
+                replay_capacity=16, eval_rounds=0)
+    out = tmp_path / "t"
+    cfg = train_cli.TrainConfig(out=str(out), resume=True, **tiny)
+    rec = train_cli._config_record(cfg, train_cli.DSACConfig(), train_cli.LoopConfig(),
+                                   train_cli.EnvConfig())
+    out.mkdir()
+    (out / "config.json").write_text(json.dumps(rec))
+    save_tree(out / train_cli.CHECKPOINT, {"agent": np.zeros(3, np.float32)})
+    flags = [f"--{k.replace('_', '-')}={v}" for k, v in tiny.items()]
+    assert train_cli.main(flags + ["--out", str(out), "--resume"]) == 2
+    assert "does not hold this configuration's arrays" in capsys.readouterr().err
