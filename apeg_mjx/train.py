@@ -149,7 +149,9 @@ def run(cfg: TrainConfig, dsac: DSACConfig = DSACConfig(), loop_cfg: LoopConfig 
     t0 = time.perf_counter()
     trainer = _trainer(cfg, dsac, loop_cfg, env_cfg, record, dist.devices)
     if cfg.resume:  # the checkpoint's arrays against the carry's shapes (traced, not compiled)
-        shapes = jax.eval_shape(trainer.init, jax.random.PRNGKey(cfg.seed))
+        init = trainer.init  # a compiled program where this process compiled it already
+        shapes = (init.out_info if isinstance(init, jax.stages.Compiled)
+                  else jax.eval_shape(init, jax.random.PRNGKey(cfg.seed)))
         check_tree(out / CHECKPOINT, shapes.replace(env=compact_state(shapes.env)), "--resume")
     trainer.compile(cfg.compile_workers, heldout=cfg.eval_rounds > 0,
                     log=print if progress else lambda *a: None)
