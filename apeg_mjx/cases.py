@@ -89,19 +89,28 @@ def stratum(occlusion: float, stratified: bool) -> int:
     raise ValueError(f"occlusion {occlusion} is outside [0, 1]")
 
 
+def start_eye() -> tuple[float, float, float]:
+    """World position (m) of the start view's camera (the package's views and camera): the eye
+    from which a case's initial target occlusion is measured, as the loop first sees the pile."""
+    from apeg_mjx.views import view_table
+
+    table = view_table()
+    return tuple(float(x) for x in table.positions[table.start])
+
+
 def _settle(args):
-    """One seed's arrangement and its target occlusion, or why it failed (a process pool
-    pickles this by name)."""
+    """One seed's arrangement and its target occlusion from ``eye``, or why it failed (a
+    process pool pickles this by name)."""
     from apeg_mjx.scene_gen.occlusion import target_occlusion
     from apeg_mjx.scene_gen.scene import SceneConfig, SceneGenerationError, generate_scene
 
-    objects, seed, level, names = args
+    objects, seed, level, names, eye = args
     try:
         scene = generate_scene(SceneConfig(objects=objects, seed=seed, clutter=level),
                                object_names=names)
     except SceneGenerationError as e:
         return seed, None, None, str(e).split("; settings:")[0]
-    return seed, scene, target_occlusion(scene), None
+    return seed, scene, target_occlusion(scene, eye=eye), None
 
 
 def _provenance() -> dict:
@@ -147,6 +156,7 @@ def make_cases(folder, cfg: CaseSetConfig, log=None) -> list:
     quotas, taken = cfg.quotas(), [0] * len(cfg.quotas())
     accepted, skipped, names = [], [], None
     seeds = iter(range(cfg.seed, cfg.seed + cfg.seed_budget))
+    eye = start_eye()
     workers = cfg.workers or min(os.cpu_count() or 1, 16)
     pool = None
     try:
@@ -158,7 +168,7 @@ def make_cases(folder, cfg: CaseSetConfig, log=None) -> list:
             batch = [s for s in batch if s is not None]
             if not batch:
                 break
-            jobs = [(cfg.num_objects, s, cfg.level, names) for s in batch]
+            jobs = [(cfg.num_objects, s, cfg.level, names, eye) for s in batch]
             if names is not None and workers > 1 and len(jobs) > 1:
                 if pool is None:
                     import concurrent.futures
@@ -213,7 +223,8 @@ def make_cases(folder, cfg: CaseSetConfig, log=None) -> list:
                 "object_names": list(names), "cases": cases, "skipped": skipped,
                 "drawn": "seeds in order; each settled by scene_gen.generate_scene on the first "
                          "seed's object set; occlusion by scene_gen.occlusion.target_occlusion "
-                         "from above the table",
+                         "from the start view's camera (occlusion_eye, world m)",
+                "occlusion_eye": [round(x, 6) for x in eye],
                 **_provenance(), "command": cfg.command(folder.parent)}
     atomic_write_text(folder / "manifest.json", json.dumps(manifest, indent=2) + "\n")
     return [a[1] for a in accepted]

@@ -80,7 +80,7 @@ class ClosedLoop:
         self.view_pos = jnp.asarray(table.positions, jnp.float32)
         self.view_mat = jnp.asarray(table.rotations, jnp.float32)
         self.view_q = jnp.asarray(table.joints, jnp.float32)
-        self.start_view = int(np.argmax(table.positions[:, 2]))
+        self.start_view = table.start
         self.scores = jnp.asarray(scores, jnp.float32)  # (bank, N) relevance per scene
         self.K = jnp.asarray(cam.intrinsics, jnp.float32)
         self.gain_rays = jnp.asarray(raycast.view_rays(cfg.gain_rays, cam.fovy_deg))

@@ -296,7 +296,8 @@ def run_level(level: str, scenes, cfg: EvalConfig, runner: LevelRunner, done_rou
     from that file (the caller removes it once the level's rows are written)."""
     from apeg_mjx.scene_gen.occlusion import target_occlusion
 
-    occlusion = [target_occlusion(sc) for sc in scenes]
+    eye = np.asarray(runner.loop.view_pos[runner.loop.start_view], np.float64)
+    occlusion = [target_occlusion(sc, eye=eye) for sc in scenes]
     methods = list(cfg.methods)
     todo = [r for r in range(cfg.num_rounds) if r not in done_rounds]
     if not todo:

@@ -63,6 +63,11 @@ class ViewTable:
     def __len__(self) -> int:
         return len(self.positions)
 
+    @property
+    def start(self) -> int:
+        """Index of the loop's first view: the highest camera, the widest look at the pile."""
+        return int(np.argmax(self.positions[:, 2]))
+
 
 def _key(cfg: ViewConfig, camera: robot.CameraConfig) -> str:
     blob = json.dumps({"view": dataclasses.asdict(cfg), "camera": dataclasses.asdict(camera),

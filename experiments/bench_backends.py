@@ -1,17 +1,22 @@
 """Grasp attempts/s and grasp-observe cycles/s of the env's physics backends, side by side.
 
-On the committed evaluation cases (moderate: 20 objects, severe: 30), B envs (case b mod 10),
-each executing the generator's most confident candidate from the start view:
+On the committed evaluation cases (moderate: 20 objects, severe: 30), B envs each executing one
+of ``grasp_steps.fixed_grasps`` (the generator's most confident candidates of every case at its
+start view, the confidence pick first; repeated where B is larger than their count):
 
 - grasp: ``vmap(env.step)`` (IK, kinematic moves with collision checks, approach, close, lift,
   hold, the move to the next view and its image) -> grasp attempts/s;
-- cycle: one grasp-observe cycle of the loop, ``vmap(env.step)`` then ``vmap(loop.propose)``
-  (perception, next best view, candidates) -> cycles/s;
+- cycle: that grasp, then ``vmap(loop.propose)`` on its states (perception, next best view,
+  candidates), two programs called in turn as the loop does -> cycles/s;
 
 for ``c`` (MuJoCo C, ``mujoco.batch.Batch``) at 1 thread and at every core, and for ``jax``
-(MJX) at the batch sizes given; with compile seconds, the share of a cycle spent in MuJoCo C
-(host) and the outcome counts (success / failure / infeasible / no grasp). The reference column
-is ``mj_step`` on one thread of this host on the same model.
+(MJX) or ``warp`` at the batch sizes given; with compile seconds, the share of a cycle spent in
+MuJoCo C (host), the outcome counts (success / failure / infeasible / no grasp) and the rate of
+outcomes (class and object lifted) equal to the largest ``c`` row's on the same grasps. The
+reference column is ``mj_step`` on one thread of this host on the same model.
+
+Rows already in ``--json`` (same level, backend, threads and batch) are kept and not rerun, so
+a long sweep continues over several calls.
 
     python experiments/bench_backends.py                         # CPU: c at batch 8, jax at 2
     python experiments/bench_backends.py --levels moderate severe --c 1:32 16:256 16:1024 \
@@ -23,7 +28,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import pathlib
 import platform
+import sys
 import time
 
 import jax
@@ -38,7 +45,10 @@ from apeg_mjx.env import EnvConfig
 from apeg_mjx.io_utils import atomic_write_text
 from apeg_mjx.loop import ClosedLoop
 from apeg_mjx.physics import default_threads
-from apeg_mjx.world import build_world, initial_qpos
+from apeg_mjx.world import initial_qpos
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+from grasp_steps import fixed_grasps  # noqa: E402
 
 console = Console(width=int(os.environ.get("COLUMNS", 160)))
 CASES = {lv: DEFAULT_CASES / lv for lv in ("moderate", "severe")}
@@ -60,47 +70,47 @@ def compiled(fn, *args):
     return c, time.perf_counter() - t0
 
 
-def time_backend(scenes, impl: str, threads: int, B: int, reps: int) -> dict:
-    world = build_world(scenes[0])
+def time_backend(world, scenes, grasps, impl: str, threads: int, B: int, reps: int) -> dict:
+    case, act = grasps
+    pick = np.arange(B) % len(case)
+    case_b = jnp.asarray(case[pick])
+    act_b = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[pick]), act)
     loop = ClosedLoop.build(world, scenes, EnvConfig(impl=impl, threads=threads))
-    env, n = loop.env, len(scenes)
+    env = loop.env
     keys = jax.random.split(jax.random.PRNGKey(0), B)
-    cases = jnp.arange(B) % n
-
-    def start(keys):
-        st = jax.vmap(env.reset_to)(keys, cases)
-        prop = jax.vmap(loop.propose)(st, keys)
-        best = jnp.argmax(jnp.where(prop.mask, prop.score, -1.0), -1)
-        return st, jax.vmap(loop.action)(prop, best)
-
-    def cycle(st, act, keys):
-        nxt = jax.vmap(env.step)(st, act)
-        prop = jax.vmap(loop.propose)(nxt, keys)
-        return nxt, prop
-
-    f_start, start_s = compiled(jax.jit(start), keys)
-    st, act = jax.block_until_ready(f_start(keys))
-    f_grasp, grasp_s = compiled(jax.jit(jax.vmap(env.step)), st, act)
-    f_cycle, cycle_s = compiled(jax.jit(cycle), st, act, keys)
-    out = jax.block_until_ready(f_grasp(st, act))  # warm-up (Batch creation)
-    jax.block_until_ready(f_cycle(st, act, keys))
-    host = getattr(env.physics, "host_seconds", None)
+    f_reset, reset_s = compiled(jax.jit(jax.vmap(env.reset_to)), keys, case_b)
+    st = jax.block_until_ready(f_reset(keys, case_b))
+    f_grasp, grasp_s = compiled(jax.jit(jax.vmap(env.step)), st, act_b)
+    out = jax.block_until_ready(f_grasp(st, act_b))  # warm-up (Batch creation)
+    f_prop, prop_s = compiled(jax.jit(jax.vmap(loop.propose)), out, keys)
+    jax.block_until_ready(f_prop(out, keys))
+    h0 = getattr(env.physics, "host_seconds", None)
     t0 = time.perf_counter()
     for _ in range(reps):
-        jax.block_until_ready(f_grasp(st, act))
+        jax.block_until_ready(f_grasp(st, act_b))
     grasp_t = (time.perf_counter() - t0) / reps
-    h0 = getattr(env.physics, "host_seconds", 0.0)
+    host_t = (env.physics.host_seconds - h0) / reps if h0 is not None else None
     t0 = time.perf_counter()
     for _ in range(reps):
-        jax.block_until_ready(f_cycle(st, act, keys))
-    cycle_t = (time.perf_counter() - t0) / reps
-    host_share = (env.physics.host_seconds - h0) / reps / cycle_t if host is not None else None
-    outcomes = np.bincount(np.asarray(out.info["outcome"]), minlength=4)
+        jax.block_until_ready(f_prop(out, keys))
+    prop_t = (time.perf_counter() - t0) / reps
+    outcome = np.asarray(out.info["outcome"])
     return {"impl": env.impl, "threads": threads if env.impl == "c" else None, "batch": B,
-            "compile_s": start_s + grasp_s + cycle_s, "grasps_per_s": B / grasp_t,
-            "cycles_per_s": B / cycle_t, "host_share": host_share,
-            "outcomes": outcomes.tolist(), "ref_steps_per_s": mj_step_rate(
-                world, initial_qpos(world))}
+            "device": str(jax.devices()[0].device_kind), "cpu_cores": os.cpu_count(),
+            "compile_s": reset_s + grasp_s + prop_s, "grasps_per_s": B / grasp_t,
+            "cycles_per_s": B / (grasp_t + prop_t),
+            "host_share": None if host_t is None else host_t / (grasp_t + prop_t),
+            "outcomes": np.bincount(outcome, minlength=4).tolist(),
+            "outcome": outcome[:len(case)].tolist(),
+            "grasped": np.asarray(out.info["grasped"])[:len(case)].tolist(),
+            "ref_steps_per_s": mj_step_rate(world, initial_qpos(world))}
+
+
+def agreement(row: dict, ref: dict) -> float:
+    """Share of the grasps both rows ran whose outcome class and lifted object are equal."""
+    n = min(len(row["outcome"]), len(ref["outcome"]))
+    return float(np.mean([row["outcome"][i] == ref["outcome"][i]
+                          and row["grasped"][i] == ref["grasped"][i] for i in range(n)]))
 
 
 def main(argv=None):
@@ -110,6 +120,9 @@ def main(argv=None):
                    help="c backend runs, threads (0 = every core) and batch size each")
     p.add_argument("--jax-batch", type=int, nargs="*", default=[2],
                    help="MJX batch sizes (none: no MJX rows)")
+    p.add_argument("--warp-batch", type=int, nargs="*", default=[],
+                   help="MJX-Warp batch sizes (where warp imports)")
+    p.add_argument("--per-case", type=int, default=40, help="fixed grasps per case (at most)")
     p.add_argument("--reps", type=int, default=3)
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
@@ -118,33 +131,47 @@ def main(argv=None):
     console.print(f"jax {jax.__version__} {jax.devices()}, mujoco {mujoco.__version__}, "
                   f"{default_threads()} CPU threads, {platform.platform()}")
     rows = []
+    if args.json and os.path.exists(args.json):
+        with open(args.json) as f:
+            rows = json.load(f)["rows"]
+    key = lambda r: (r["level"], r["impl"], r["threads"], r["batch"])  # noqa: E731
     for level in args.levels:
+        runs = [("c", int(t) or default_threads(), int(B))
+                for t, B in (r.split(":") for r in args.c)]
+        runs += [(impl, None, B) for impl in ("jax", "warp")
+                 for B in getattr(args, f"{impl}_batch")]
+        runs = [r for r in runs if (level, *r) not in {key(q) for q in rows}]
+        if not runs:
+            continue
         scenes = load_cases(CASES[level])
-        runs = [("c", int(t), int(B)) for t, B in (r.split(":") for r in args.c)]
-        runs += [("jax", 0, B) for B in args.jax_batch]
+        world, case, act, _ = fixed_grasps(scenes, args.per_case)
+        console.print(f"{level}: {len(case)} fixed grasps on {len(scenes)} cases")
         for impl, threads, B in runs:
-            r = {"level": level, "objects": len(scenes[0].object_names),
-                 **time_backend(scenes, impl, threads or default_threads(), B, args.reps)}
-            console.log(r)
+            r = {"level": level, "objects": len(scenes[0].object_names), "fixed_grasps": len(case),
+                 **time_backend(world, scenes, (case, act), impl, threads or 1, B, args.reps)}
+            console.log({k: v for k, v in r.items() if k not in ("outcome", "grasped")})
             rows.append(r)
             if args.json:
-                atomic_write_text(args.json, json.dumps({"device": str(jax.devices()),
-                                                         "rows": rows}, indent=1))
+                atomic_write_text(args.json, json.dumps({"rows": rows}, indent=1))
     t = Table(title="Grasp physics backends: grasp attempts/s and grasp-observe cycles/s")
-    for c in ("level", "objects", "impl", "threads", "batch", "compile s", "grasps/s",
+    for c in ("level", "objects", "device", "impl", "threads", "batch", "compile s", "grasps/s",
               "cycles/s", "cycles/s vs jax best", "C share of cycle", "S/F/I/N",
-              "mj_step/s (1 thread)"):
+              "agree with c ref", "mj_step/s (1 thread)"):
         t.add_column(c, justify="right")
     for r in rows:
-        jax_best = max([q["cycles_per_s"] for q in rows if q["impl"] == "jax"
-                        and q["level"] == r["level"]] or [float("nan")])
-        t.add_row(r["level"], str(r["objects"]), r["impl"], str(r["threads"] or "-"),
-                  str(r["batch"]), f"{r['compile_s']:.1f}", f"{r['grasps_per_s']:.2f}",
-                  f"{r['cycles_per_s']:.2f}", f"{r['cycles_per_s'] / jax_best:.1f}",
+        same = [q for q in rows if q["level"] == r["level"]]
+        jax_best = max([q["cycles_per_s"] for q in same if q["impl"] == "jax"] or [float("nan")])
+        ref = max([q for q in same if q["impl"] == "c"], key=lambda q: q["batch"], default=None)
+        t.add_row(r["level"], str(r["objects"]), r.get("device", "?"), r["impl"],
+                  str(r["threads"] or "-"), str(r["batch"]), f"{r['compile_s']:.1f}",
+                  f"{r['grasps_per_s']:.2f}", f"{r['cycles_per_s']:.2f}",
+                  f"{r['cycles_per_s'] / jax_best:.1f}",
                   "-" if r["host_share"] is None else f"{r['host_share']:.2f}",
-                  "/".join(map(str, r["outcomes"])), f"{r['ref_steps_per_s']:.0f}")
+                  "/".join(map(str, r["outcomes"])),
+                  "-" if ref is None else f"{agreement(r, ref):.3f} of "
+                  f"{min(len(r['outcome']), len(ref['outcome']))}",
+                  f"{r['ref_steps_per_s']:.0f}")
     console.print(t)
-
 
 if __name__ == "__main__":
     main()

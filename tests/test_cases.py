@@ -104,7 +104,7 @@ def test_packaged_cases_are_found_from_another_working_directory(tmp_path):
             "len(load_cases(c / 'severe')))")
     r = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    assert r.stdout.split()[-2:] == ["10", "10"]
+    assert r.stdout.split()[-2:] == ["30", "30"]
     for level in ("moderate", "severe"):
         m = json.loads((DEFAULT_CASES / level / "manifest.json").read_text())
         scenes = load_cases(DEFAULT_CASES / level)
