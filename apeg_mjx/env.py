@@ -44,7 +44,7 @@ from apeg_mjx.assets import ur5e_robotiq as robot
 from apeg_mjx.camera import add_depth_noise
 from apeg_mjx.config import check_choice, check_range, field
 from apeg_mjx.ik import make_jax_ik
-from apeg_mjx.physics import IMPLS, check_impl, make_physics
+from apeg_mjx.physics import IMPLS, check_impl
 from apeg_mjx.world import World, initial_qpos
 
 SUCCESS, FAILURE, INFEASIBLE, NO_GRASP = 0, 1, 2, 3
@@ -89,6 +89,10 @@ class EnvConfig:
     via_start: bool = field(True, "reach each grasp from the episode's start joints (the IK "
                             "seed, and a via point of the move from the view): fewer "
                             "infeasible picks from low views")
+    warp_contacts: int = field(262144, "contact slots that all envs of one call share "
+                               "(warp: MJX-Warp's naconmax; a 20-30 object pile has 70-180 "
+                               "contacts at rest)")
+    warp_constraints: int = field(2048, "constraint rows per env (warp: MJX-Warp's njmax)")
     render_chunks: int = field(8, "pixel blocks a depth image is cast in, one after another "
                                "(the same image; MJX backends): more blocks, less memory")
 
@@ -107,6 +111,8 @@ class EnvConfig:
         check_range("EnvConfig.noslip_iterations", self.noslip_iterations, 0, 100)
         check_range("EnvConfig.collision_checks", self.collision_checks, 1, 64)
         check_range("EnvConfig.render_chunks", self.render_chunks, 1, 4096)
+        check_range("EnvConfig.warp_contacts", self.warp_contacts, 1, 1 << 26)
+        check_range("EnvConfig.warp_constraints", self.warp_constraints, 1, 1 << 20)
 
 
 @struct.dataclass
@@ -141,6 +147,27 @@ class State:
     info: dict
 
 
+def make_physics(world, impl: str, collision_checks: int, collision_depth: float,
+                 threads: int = 0, sim_dt: float = 0.0, noslip_iterations: int = 0,
+                 warp_contacts: int = 0, warp_constraints: int = 0):
+    """The backend ``impl`` ("auto", "c", "jax", "warp") for ``world``, stepping ``sim_dt``
+    seconds (0: the backend's ``DEFAULT_SIM_DT``); ``noslip_iterations`` of MuJoCo's no-slip
+    solver where a simulation asks for it (``c`` only: MJX has no no-slip solver); MJX-Warp's
+    contact slots shared by the envs of a call and constraint rows per env."""
+    from apeg_mjx.physics import DEFAULT_SIM_DT, CPhysics, MjxPhysics, resolve_impl
+
+    impl = resolve_impl(impl)
+    dt = sim_dt or DEFAULT_SIM_DT[impl]
+    if impl == "c":
+        return CPhysics(world, collision_checks, collision_depth, dt, threads, noslip_iterations)
+    if impl == "warp":
+        from apeg_mjx.physics_warp import WarpPhysics
+
+        return WarpPhysics(world, collision_checks, collision_depth, dt, warp_contacts,
+                           warp_constraints)
+    return MjxPhysics(world, collision_checks, collision_depth, dt)
+
+
 class GraspEnv:
     """One env over a ``World`` and a bank of scene arrangements of the same objects."""
 
@@ -155,7 +182,8 @@ class GraspEnv:
         self.world, self.cfg = world, cfg
         m = world.model
         self.physics = make_physics(world, cfg.impl, cfg.collision_checks, cfg.collision_depth,
-                                    cfg.threads, cfg.sim_dt, cfg.noslip_iterations)
+                                    cfg.threads, cfg.sim_dt, cfg.noslip_iterations,
+                                    cfg.warp_contacts, cfg.warp_constraints)
         self.impl = self.physics.impl
         self.mj_model = m
         self.bank_qpos = jnp.asarray(bank_qpos, jnp.float32)

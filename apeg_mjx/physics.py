@@ -25,7 +25,8 @@ between device and host. The collision check reads contact sensors added to the 
 per arm link, one robot-table, one per pad), which MuJoCo evaluates in the same step as MJX's
 contact list.
 MuJoCo's automatic reset on a diverged state is disabled, so a diverged simulation's state
-turns non-finite, as MJX's does, and the env resets that one env.
+turns non-finite, as MJX's does, and the env resets that one env. ``jax`` is ``MjxPhysics``
+here; ``warp`` is ``physics_warp.WarpPhysics``; ``env.make_physics`` picks one.
 """
 
 from __future__ import annotations
@@ -130,28 +131,34 @@ class Physics:
             "shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")])
         self.finger_act = m.actuator(robot.GRIPPER + "fingers_actuator").id
 
+    def placed(self, data, q):
+        """``data`` with the arm at joints ``q``, at rest, its position servos holding ``q``."""
+        return data.replace(qpos=data.qpos.at[self.arm_qadr].set(q),
+                            qvel=data.qvel.at[self.arm_vadr].set(0.0),
+                            ctrl=data.ctrl.at[self.arm_act].set(q))
+
     def _alphas(self) -> np.ndarray:
         """Fractions of a straight joint path checked for collisions (the end included)."""
         return np.linspace(0.0, 1.0, self.collision_checks + 1)[1:]
 
 
 class MjxPhysics(Physics):
-    """MJX (``jax`` or ``warp``) inside jit."""
+    """MJX-JAX inside jit (``physics_warp.WarpPhysics`` is MJX-Warp)."""
 
-    def __init__(self, world, collision_checks: int, collision_depth: float, sim_dt: float,
-                 impl: str = "jax"):
+    impl = "jax"
+
+    def __init__(self, world, collision_checks: int, collision_depth: float, sim_dt: float):
         from mujoco import mjx
 
         from apeg_mjx.camera import pixel_rays
 
         super().__init__(world, collision_checks, collision_depth, sim_dt)
-        self.impl = impl
-        if impl == "jax" and sim_dt == world.model.opt.timestep:
+        if sim_dt == world.model.opt.timestep:
             self.mx = world.mx
         else:
             m = copy.copy(world.model)
             m.opt.timestep = sim_dt
-            self.mx = mjx.put_model(m, impl=impl)
+            self.mx = mjx.put_model(m)
         self.data0 = mjx.make_data(self.mx)
         self.rays, self.z_per_m = pixel_rays(world.camera)
         self.robot_geom, self.arm_geom, self.table_geom = (
@@ -191,9 +198,7 @@ class MjxPhysics(Physics):
             alphas = jnp.asarray(self._alphas(), jnp.float32)
             qs = q_from + alphas[:, None] * (q_to - q_from)
             hit = jnp.any(jax.vmap(self._check, in_axes=(None, 0))(data, qs))
-        return data.replace(qpos=data.qpos.at[self.arm_qadr].set(q_to),
-                            qvel=data.qvel.at[self.arm_vadr].set(0.0),
-                            ctrl=data.ctrl.at[self.arm_act].set(q_to)), hit
+        return self.placed(data, q_to), hit
 
     def simulate(self, data, starts, targets, grip, active=None, noslip_from=None):
         # MJX has no no-slip solver: ``noslip_from`` changes nothing here.
@@ -249,6 +254,27 @@ def add_collision_sensors(spec: mujoco.MjSpec, model: mujoco.MjModel) -> None:
     spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
 
 
+def sensor_collided(sensordata, depth: float, xp=np):
+    """Per simulation (..., nsensordata): whether an arm link or the robot-table sensor of
+    ``add_collision_sensors`` found a contact deeper than ``depth`` m (``xp``: np or jnp)."""
+    found, dist = sensordata[..., 0:-4:2], sensordata[..., 1:-4:2]  # the last 2: the pads
+    return xp.any((found > 0) & (dist < -depth), axis=-1)
+
+
+def sensor_held(sensordata, xp=np):
+    """Per simulation: whether both pad sensors found a contact within ``HOLD_DISTANCE``."""
+    found, dist = sensordata[..., -4::2], sensordata[..., -3::2]
+    return xp.all((found > 0) & (dist < HOLD_DISTANCE), axis=-1)
+
+
+def compact_template(m: mujoco.MjModel) -> CData:
+    """The compact state at ``m``'s reference configuration (float32, JAX)."""
+    return CData(time=jnp.zeros((), jnp.float32), qpos=jnp.asarray(m.qpos0, jnp.float32),
+                 qvel=jnp.zeros(m.nv, jnp.float32), act=jnp.zeros(m.na, jnp.float32),
+                 ctrl=jnp.zeros(m.nu, jnp.float32),
+                 qacc_warmstart=jnp.zeros(m.nv, jnp.float32))
+
+
 def _lead(x: np.ndarray, ndim: int) -> tuple:
     return x.shape[:x.ndim - ndim]
 
@@ -271,11 +297,7 @@ class CPhysics(Physics):
         # for the steps of a simulation from ``noslip_from`` on.
         self.noslip_model = copy.copy(m)
         self.noslip_model.opt.noslip_iterations = self.noslip_iterations
-        self.data0 = CData(time=jnp.zeros((), jnp.float32),
-                           qpos=jnp.asarray(m.qpos0, jnp.float32),
-                           qvel=jnp.zeros(m.nv, jnp.float32), act=jnp.zeros(m.na, jnp.float32),
-                           ctrl=jnp.zeros(m.nu, jnp.float32),
-                           qacc_warmstart=jnp.zeros(m.nv, jnp.float32))
+        self.data0 = compact_template(m)
         rays, self.z_per_m = pixel_rays(world.camera)
         self.rays = np.asarray(rays, np.float64)
         self.geomgroup = np.asarray(RAY_GEOMGROUP, np.uint8)
@@ -316,12 +338,10 @@ class CPhysics(Physics):
                      for f in C_FIELDS)
 
     def _collided(self, sensordata: np.ndarray) -> np.ndarray:
-        found, dist = sensordata[:, 0:-4:2], sensordata[:, 1:-4:2]  # the last 2: the pads
-        return np.any((found > 0) & (dist < -self.collision_depth), axis=1)
+        return sensor_collided(sensordata, self.collision_depth, np)
 
     def _held(self, sensordata: np.ndarray) -> np.ndarray:
-        found, dist = sensordata[:, -4::2], sensordata[:, -3::2]
-        return np.all((found > 0) & (dist < HOLD_DISTANCE), axis=1)
+        return sensor_held(sensordata, np)
 
     def _host_move(self, *args):
         fields, (q_from, q_to) = dict(zip(C_FIELDS, args[:6])), args[6:]
@@ -428,9 +448,7 @@ class CPhysics(Physics):
 
     def kinematic_move(self, data, q_from, q_to, check: bool = True):
         if not check:
-            return data.replace(qpos=data.qpos.at[self.arm_qadr].set(q_to),
-                                qvel=data.qvel.at[self.arm_vadr].set(0.0),
-                                ctrl=data.ctrl.at[self.arm_act].set(q_to)), jnp.array(False)
+            return self.placed(data, q_to), jnp.array(False)
         out = self._state_spec() + (jax.ShapeDtypeStruct((), jnp.bool_),)
         res = self._call(self._host_move, out, *self._args(data),
                          jnp.asarray(q_from, jnp.float32), jnp.asarray(q_to, jnp.float32))
@@ -451,14 +469,3 @@ class CPhysics(Physics):
                jax.ShapeDtypeStruct((3,), jnp.float32), jax.ShapeDtypeStruct((3, 3), jnp.float32))
         return self._call(self._host_render, out, *self._args(data))
 
-
-def make_physics(world, impl: str, collision_checks: int, collision_depth: float,
-                 threads: int = 0, sim_dt: float = 0.0, noslip_iterations: int = 0) -> Physics:
-    """The backend ``impl`` ("auto", "c", "jax", "warp") for ``world``, stepping ``sim_dt``
-    seconds (0: the backend's ``DEFAULT_SIM_DT``); ``noslip_iterations`` of MuJoCo's no-slip
-    solver where a simulation asks for it (``c`` only: MJX has no no-slip solver)."""
-    impl = resolve_impl(impl)
-    dt = sim_dt or DEFAULT_SIM_DT[impl]
-    if impl == "c":
-        return CPhysics(world, collision_checks, collision_depth, dt, threads, noslip_iterations)
-    return MjxPhysics(world, collision_checks, collision_depth, dt, impl)

@@ -82,7 +82,7 @@ def test_backends_render_the_same_depth_and_segmentation(moderate_scene, view_q)
     """The env's wrist image from the c backend (``Batch.ray``) and the jax one (``mjx.ray``)
     agree within 1e-4 m and in every segment id, and c's equals MuJoCo C's ``mj_multiRay``."""
     from apeg_mjx.camera import render_depth_c
-    from apeg_mjx.physics import make_physics
+    from apeg_mjx.env import make_physics
 
     world = build_world(moderate_scene)
     q = initial_qpos(world, view_q)
