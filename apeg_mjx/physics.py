@@ -137,6 +137,22 @@ class Physics:
                             qvel=data.qvel.at[self.arm_vadr].set(0.0),
                             ctrl=data.ctrl.at[self.arm_act].set(q))
 
+    def driven_steps(self, data, starts, targets, grip, hit_of):
+        """``self.step`` once per row of ``starts``, ``targets`` (T, 6) and ``grip`` (T,) with
+        the arm driven as ``simulate`` says (jittable: MJX backends); returns the state and
+        whether ``hit_of(state)`` was true after any step."""
+        def body(carry, x):
+            d, hit = carry
+            q_start, q_target, g = x
+            d = d.replace(qpos=d.qpos.at[self.arm_qadr].set(q_start),
+                          qvel=d.qvel.at[self.arm_vadr].set((q_target - q_start) / self.dt),
+                          ctrl=d.ctrl.at[self.arm_act].set(q_target).at[self.finger_act].set(g))
+            d = self.step(d)
+            return (d, hit | hit_of(d)), None
+
+        (data, hit), _ = jax.lax.scan(body, (data, jnp.array(False)), (starts, targets, grip))
+        return data, hit
+
     def _alphas(self) -> np.ndarray:
         """Fractions of a straight joint path checked for collisions (the end included)."""
         return np.linspace(0.0, 1.0, self.collision_checks + 1)[1:]
@@ -202,16 +218,7 @@ class MjxPhysics(Physics):
 
     def simulate(self, data, starts, targets, grip, active=None, noslip_from=None):
         # MJX has no no-slip solver: ``noslip_from`` changes nothing here.
-        def body(carry, x):
-            d, hit = carry
-            q_start, q_target, g = x
-            d = d.replace(qpos=d.qpos.at[self.arm_qadr].set(q_start),
-                          qvel=d.qvel.at[self.arm_vadr].set((q_target - q_start) / self.dt),
-                          ctrl=d.ctrl.at[self.arm_act].set(q_target).at[self.finger_act].set(g))
-            d = self.step(d)
-            return (d, hit | self._collides(d)), None
-
-        (data, hit), _ = jax.lax.scan(body, (data, jnp.array(False)), (starts, targets, grip))
+        data, hit = self.driven_steps(data, starts, targets, grip, self._collides)
         return data, hit, self._held(data)
 
     def render(self, data, chunks: int = 1):

@@ -83,17 +83,7 @@ class WarpPhysics(Physics):
 
     def simulate(self, data, starts, targets, grip, active=None, noslip_from=None):
         # MJX-Warp has no no-slip solver: ``noslip_from`` changes nothing here.
-        def body(carry, x):
-            d, hit = carry
-            q_start, q_target, g = x
-            d = d.replace(qpos=d.qpos.at[self.arm_qadr].set(q_start),
-                          qvel=d.qvel.at[self.arm_vadr].set((q_target - q_start) / self.dt),
-                          ctrl=d.ctrl.at[self.arm_act].set(q_target).at[self.finger_act].set(g))
-            d = self.step(d)
-            return (d, hit | self._hit(d)), None
-
-        (d, hit), _ = jax.lax.scan(body, (self.full(data), jnp.array(False)),
-                                   (starts, targets, grip))
+        d, hit = self.driven_steps(self.full(data), starts, targets, grip, self._hit)
         return self.compact(d), hit, sensor_held(d.sensordata, jnp)
 
     def render(self, data, chunks: int = 1):
