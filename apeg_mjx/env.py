@@ -89,9 +89,9 @@ class EnvConfig:
     via_start: bool = field(True, "reach each grasp from the episode's start joints (the IK "
                             "seed, and a via point of the move from the view): fewer "
                             "infeasible picks from low views")
-    warp_contacts: int = field(262144, "contact slots that all envs of one call share "
-                               "(warp: MJX-Warp's naconmax; a 20-30 object pile has 70-180 "
-                               "contacts at rest)")
+    warp_envs: int = field(64, "most envs one call steps (warp: sizes MJX-Warp's contact "
+                           "arena, which all envs of a call share: 256 contacts an env; train "
+                           "and eval set it to their batch)")
     warp_constraints: int = field(2048, "constraint rows per env (warp: MJX-Warp's njmax)")
     render_chunks: int = field(8, "pixel blocks a depth image is cast in, one after another "
                                "(the same image; MJX backends): more blocks, less memory")
@@ -111,7 +111,7 @@ class EnvConfig:
         check_range("EnvConfig.noslip_iterations", self.noslip_iterations, 0, 100)
         check_range("EnvConfig.collision_checks", self.collision_checks, 1, 64)
         check_range("EnvConfig.render_chunks", self.render_chunks, 1, 4096)
-        check_range("EnvConfig.warp_contacts", self.warp_contacts, 1, 1 << 26)
+        check_range("EnvConfig.warp_envs", self.warp_envs, 1, 1 << 20)
         check_range("EnvConfig.warp_constraints", self.warp_constraints, 1, 1 << 20)
 
 
@@ -149,11 +149,11 @@ class State:
 
 def make_physics(world, impl: str, collision_checks: int, collision_depth: float,
                  threads: int = 0, sim_dt: float = 0.0, noslip_iterations: int = 0,
-                 warp_contacts: int = 0, warp_constraints: int = 0):
+                 warp_envs: int = 64, warp_constraints: int = 2048):
     """The backend ``impl`` ("auto", "c", "jax", "warp") for ``world``, stepping ``sim_dt``
     seconds (0: the backend's ``DEFAULT_SIM_DT``); ``noslip_iterations`` of MuJoCo's no-slip
-    solver where a simulation asks for it (``c`` only: MJX has no no-slip solver); MJX-Warp's
-    contact slots shared by the envs of a call and constraint rows per env."""
+    solver where a simulation asks for it (``c`` only: MJX has no no-slip solver); for MJX-Warp
+    the most envs one call steps and the constraint rows per env."""
     from apeg_mjx.physics import DEFAULT_SIM_DT, CPhysics, MjxPhysics, resolve_impl
 
     impl = resolve_impl(impl)
@@ -163,7 +163,7 @@ def make_physics(world, impl: str, collision_checks: int, collision_depth: float
     if impl == "warp":
         from apeg_mjx.physics_warp import WarpPhysics
 
-        return WarpPhysics(world, collision_checks, collision_depth, dt, warp_contacts,
+        return WarpPhysics(world, collision_checks, collision_depth, dt, warp_envs,
                            warp_constraints)
     return MjxPhysics(world, collision_checks, collision_depth, dt)
 
@@ -183,7 +183,7 @@ class GraspEnv:
         m = world.model
         self.physics = make_physics(world, cfg.impl, cfg.collision_checks, cfg.collision_depth,
                                     cfg.threads, cfg.sim_dt, cfg.noslip_iterations,
-                                    cfg.warp_contacts, cfg.warp_constraints)
+                                    cfg.warp_envs, cfg.warp_constraints)
         self.impl = self.physics.impl
         self.mj_model = m
         self.bank_qpos = jnp.asarray(bank_qpos, jnp.float32)

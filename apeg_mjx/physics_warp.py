@@ -27,15 +27,19 @@ from apeg_mjx.physics import (
     sensor_held,
 )
 
+# Contact slots per env in the arena all envs of a call share: a settled 20-30 object pile has
+# 70-180 contacts (MuJoCo C, the packaged cases); Warp warns when a step overflows it.
+CONTACTS_PER_ENV = 256
+
 
 class WarpPhysics(Physics):
-    """MJX-Warp on JAX's default device, ``contacts`` contact slots shared by all envs of one
-    call and ``constraints`` constraint rows per env."""
+    """MJX-Warp on JAX's default device for calls of at most ``envs`` envs, ``constraints``
+    constraint rows per env."""
 
     impl = "warp"
 
     def __init__(self, world, collision_checks: int, collision_depth: float, sim_dt: float,
-                 contacts: int, constraints: int):
+                 envs: int, constraints: int):
         from mujoco import mjx
 
         from apeg_mjx.camera import pixel_rays
@@ -46,7 +50,7 @@ class WarpPhysics(Physics):
         # Warp never resets a diverged world itself, and refuses the flag that says so
         m.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
         self.mx = mjx.put_model(m, impl="warp")
-        self.full0 = mjx.make_data(m, impl="warp", naconmax=int(contacts),
+        self.full0 = mjx.make_data(m, impl="warp", naconmax=CONTACTS_PER_ENV * int(envs),
                                    njmax=int(constraints))
         self.data0 = compact_template(m)
         self.ray_data0 = mjx.make_data(world.mx)  # MJX-JAX data: mjx.ray reads geom poses

@@ -157,7 +157,9 @@ class LevelRunner:
         cam = CameraConfig(noise_a=cfg.noise_a, noise_b=cfg.noise_b)
         world = build_world(scenes[0], cam, max_geom_pairs=cfg.max_geom_pairs)
         self.scenes, self.cfg = scenes, cfg
-        self.loop = ClosedLoop.build(world, scenes, EnvConfig(impl=cfg.impl, threads=cfg.threads))
+        episodes = cfg.num_rounds * len(cfg.methods) * len(scenes)  # the level's one batch
+        self.loop = ClosedLoop.build(world, scenes, EnvConfig(impl=cfg.impl, threads=cfg.threads,
+                                                              warp_envs=episodes))
         self.agent = DSAC()
         self.scan = jnp.asarray(scan_views(np.asarray(self.loop.view_pos), self.loop.start_view))
         self.max_attempts = max(len(scenes[0].object_names) // 2, 1)

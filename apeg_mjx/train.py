@@ -133,6 +133,8 @@ def run(cfg: TrainConfig, dsac: DSACConfig = DSACConfig(), loop_cfg: LoopConfig 
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     out = pathlib.Path(cfg.out)
+    if env_cfg.impl == "warp" and env_cfg.warp_envs < cfg.num_envs:  # Warp's contact arena
+        env_cfg = dataclasses.replace(env_cfg, warp_envs=cfg.num_envs)
     record = _config_record(cfg, dsac, loop_cfg, env_cfg)
     # Every input the run needs is checked here, before anything compiles.
     if out.exists() and not out.is_dir():

@@ -75,7 +75,7 @@ def time_backend(world, scenes, grasps, impl: str, threads: int, B: int, reps: i
     pick = np.arange(B) % len(case)
     case_b = jnp.asarray(case[pick])
     act_b = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[pick]), act)
-    loop = ClosedLoop.build(world, scenes, EnvConfig(impl=impl, threads=threads))
+    loop = ClosedLoop.build(world, scenes, EnvConfig(impl=impl, threads=threads, warp_envs=B))
     env = loop.env
     keys = jax.random.split(jax.random.PRNGKey(0), B)
     f_reset, reset_s = compiled(jax.jit(jax.vmap(env.reset_to)), keys, case_b)

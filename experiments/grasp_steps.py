@@ -71,7 +71,7 @@ def fixed_grasps(scenes, per_case: int):
 def run_setting(world, scenes, case, act, impl: str, dt: float, factor: float, threads: int,
                 jitter: float = 0.0):
     base = EnvConfig()
-    cfg = EnvConfig(impl=impl, threads=threads, sim_dt=dt,
+    cfg = EnvConfig(impl=impl, threads=threads, sim_dt=dt, warp_envs=len(case),
                     **{p: getattr(base, p) * factor for p in PHASES})
     loop = ClosedLoop.build(world, scenes, cfg)
     env = loop.env

@@ -1,5 +1,6 @@
 """Shared fixtures: scenes are generated once per test session (settling costs seconds)."""
 
+import importlib.util
 import os
 import pathlib
 
@@ -13,6 +14,13 @@ import apeg_mjx  # noqa: E402,F401
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",
                       str(pathlib.Path.home() / ".cache" / "apeg_mjx" / "jax"))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
+
+# The physics backends a backend-parametrized fixture runs on: MJX-JAX and MJX-Warp compile for
+# minutes on a CPU (slow); warp needs warp-lang (in the test extra), and says so where missing.
+_NO_WARP = pytest.mark.skipif(importlib.util.find_spec("warp") is None,
+                              reason="warp-lang is not installed: pip install '.[test]'")
+WARP = pytest.param("warp", marks=[pytest.mark.slow, _NO_WARP])
+BACKENDS = ["c", pytest.param("jax", marks=pytest.mark.slow), WARP]
 
 
 @pytest.fixture(scope="session")

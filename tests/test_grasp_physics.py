@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import BACKENDS
 
 from apeg_mjx.assets.ur5e_robotiq import FINGER_STROKE
 from apeg_mjx.env import SUCCESS
@@ -20,7 +21,7 @@ SEEDS = 10
 OBJECTS = ("block_red", "can_soda")
 
 
-@pytest.fixture(scope="module", params=["c", pytest.param("jax", marks=pytest.mark.slow)])
+@pytest.fixture(scope="module", params=BACKENDS)
 def isolated_run(request):
     """The pipeline's top candidate on every isolated pose, on each physics backend."""
     from apeg_mjx.env import EnvConfig
@@ -29,8 +30,8 @@ def isolated_run(request):
 
     scenes = isolated_scenes(OBJECTS, SEEDS)
     world = build_world(scenes[0])
-    loop = ClosedLoop.build(world, scenes, EnvConfig(impl=request.param))
     n = len(scenes)
+    loop = ClosedLoop.build(world, scenes, EnvConfig(impl=request.param, warp_envs=n))
 
     @jax.jit
     def run(keys):

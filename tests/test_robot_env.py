@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from conftest import BACKENDS, WARP
 
 from apeg_mjx.assets import ur5e_robotiq as robot
 from apeg_mjx.camera import RAY_GEOMGROUP
@@ -78,8 +79,9 @@ def test_depth_and_segmentation_match_mujoco_c(moderate_scene, view_q):
     assert np.isclose(f, 32 / np.tan(np.radians(29.0)))
 
 
-def test_backends_render_the_same_depth_and_segmentation(moderate_scene, view_q):
-    """The env's wrist image from the c backend (``Batch.ray``) and the jax one (``mjx.ray``)
+@pytest.mark.parametrize("impl", ["jax", WARP])
+def test_backends_render_the_same_depth_and_segmentation(moderate_scene, view_q, impl):
+    """The env's wrist image from the c backend (``Batch.ray``) and an MJX one (``mjx.ray``)
     agree within 1e-4 m and in every segment id, and c's equals MuJoCo C's ``mj_multiRay``."""
     from apeg_mjx.camera import render_depth_c
     from apeg_mjx.env import make_physics
@@ -87,18 +89,18 @@ def test_backends_render_the_same_depth_and_segmentation(moderate_scene, view_q)
     world = build_world(moderate_scene)
     q = initial_qpos(world, view_q)
     images = {}
-    for impl in ("c", "jax"):
-        phys = make_physics(world, impl, 8, 0.002)
+    for name in ("c", impl):
+        phys = make_physics(world, name, 8, 0.002, warp_envs=2)
         data = phys.data0.replace(qpos=jnp.asarray(q, jnp.float32))
         # Two envs (vmapped: the c backend gets the batch in one call).
         depth, seg, pos, mat = jax.jit(jax.vmap(phys.render))(
             jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), data))
-        images[impl] = np.asarray(depth[1]), np.asarray(seg[1])
+        images[name] = np.asarray(depth[1]), np.asarray(seg[1])
     ref_depth, ref_seg, _, _ = render_depth_c(world, q.astype(np.float32))
     np.testing.assert_allclose(images["c"][0], ref_depth, atol=1e-6)
     np.testing.assert_array_equal(images["c"][1], ref_seg)
-    assert np.abs(images["c"][0] - images["jax"][0]).max() < 1e-4
-    np.testing.assert_array_equal(images["c"][1], images["jax"][1])
+    assert np.abs(images["c"][0] - images[impl][0]).max() < 1e-4
+    np.testing.assert_array_equal(images["c"][1], images[impl][1])
     assert len(np.unique(ref_seg[ref_seg >= 0])) >= 5  # the camera sees the pile
 
 
@@ -156,10 +158,10 @@ def _box_env(impl: str):
                   np.array([[0.05, 0.0, 0.02, 1.0, 0.0, 0.0, 0.0]]), (0,))
     world = build_world(scene)
     bank_q, bank_t = scene_bank(world, [scene])
-    return BatchedGraspEnv(GraspEnv(world, bank_q, bank_t, EnvConfig(impl=impl)))
+    return BatchedGraspEnv(GraspEnv(world, bank_q, bank_t, EnvConfig(impl=impl, warp_envs=2)))
 
 
-@pytest.fixture(scope="session", params=["c", pytest.param("jax", marks=pytest.mark.slow)])
+@pytest.fixture(scope="session", params=BACKENDS)
 def box_env(request):
     """The isolated 4 cm box, 2 envs, on each physics backend."""
     return _box_env(request.param)
@@ -302,3 +304,21 @@ def test_a_simulation_mujoco_raises_in_resets_only_its_env(view_q, monkeypatch):
     assert int(out.info["outcome"][0]) == SUCCESS and bool(out.done[1])
     assert bool(jnp.all(jnp.isfinite(out.data.qpos)))
     np.testing.assert_allclose(np.asarray(out.data.qpos)[1, :3], [0.05, 0.0, 0.02], atol=0.005)
+
+
+def test_warp_is_offered_only_where_warp_lang_imports():
+    """Without warp-lang (blocked here in a fresh interpreter) the backend list leaves warp out,
+    and asking for it is an error that says what to install; c and jax are unaffected."""
+    import subprocess
+    import sys
+
+    code = ("import sys; sys.modules['warp'] = None\n"
+            "from apeg_mjx.physics import IMPLS\n"
+            "from apeg_mjx.env import EnvConfig\n"
+            "print(','.join(IMPLS)); EnvConfig(impl='c'); EnvConfig(impl='jax')\n"
+            "try:\n    EnvConfig(impl='warp')\nexcept ValueError as e:\n    print(e)\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    impls, error = r.stdout.strip().splitlines()
+    assert impls == "auto,c,jax"
+    assert "EnvConfig.impl='warp' needs the warp-lang package" in error
