@@ -93,6 +93,10 @@ class EnvConfig:
                            "arena, which all envs of a call share: 256 contacts an env; train "
                            "and eval set it to their batch)")
     warp_constraints: int = field(2048, "constraint rows per env (warp: MJX-Warp's njmax)")
+    sleep: bool = field(False, "island sleeping (warp only: MuJoCo's mjENBL_SLEEP): a tree at "
+                        "rest stops being integrated until something touches it")
+    sleep_tolerance: float = field(1e-3, "speed under which a tree falls asleep (warp with "
+                                   "--sleep; MuJoCo's opt.sleep_tolerance)")
     render_chunks: int = field(8, "pixel blocks a depth image is cast in, one after another "
                                "(the same image; MJX backends): more blocks, less memory")
 
@@ -113,6 +117,10 @@ class EnvConfig:
         check_range("EnvConfig.render_chunks", self.render_chunks, 1, 4096)
         check_range("EnvConfig.warp_envs", self.warp_envs, 1, 1 << 20)
         check_range("EnvConfig.warp_constraints", self.warp_constraints, 1, 1 << 20)
+        check_range("EnvConfig.sleep_tolerance", self.sleep_tolerance, 1e-8, 1.0)
+        if self.sleep and self.impl != "warp":
+            raise ValueError(f"EnvConfig.sleep needs impl='warp' (MJX-Warp), not {self.impl!r}: "
+                             "the c and jax backends here step every tree")
 
 
 @struct.dataclass
@@ -149,11 +157,12 @@ class State:
 
 def make_physics(world, impl: str, collision_checks: int, collision_depth: float,
                  threads: int = 0, sim_dt: float = 0.0, noslip_iterations: int = 0,
-                 warp_envs: int = 64, warp_constraints: int = 2048):
+                 warp_envs: int = 64, warp_constraints: int = 2048, sleep_tolerance: float = 0.0):
     """The backend ``impl`` ("auto", "c", "jax", "warp") for ``world``, stepping ``sim_dt``
     seconds (0: the backend's ``DEFAULT_SIM_DT``); ``noslip_iterations`` of MuJoCo's no-slip
     solver where a simulation asks for it (``c`` only: MJX has no no-slip solver); for MJX-Warp
-    the most envs one call steps and the constraint rows per env."""
+    the most envs one call steps, the constraint rows per env and, where above 0, island
+    sleeping at that tolerance."""
     from apeg_mjx.physics import DEFAULT_SIM_DT, CPhysics, MjxPhysics, resolve_impl
 
     impl = resolve_impl(impl)
@@ -164,7 +173,7 @@ def make_physics(world, impl: str, collision_checks: int, collision_depth: float
         from apeg_mjx.physics_warp import WarpPhysics
 
         return WarpPhysics(world, collision_checks, collision_depth, dt, warp_envs,
-                           warp_constraints)
+                           warp_constraints, sleep_tolerance)
     return MjxPhysics(world, collision_checks, collision_depth, dt)
 
 
@@ -183,7 +192,8 @@ class GraspEnv:
         m = world.model
         self.physics = make_physics(world, cfg.impl, cfg.collision_checks, cfg.collision_depth,
                                     cfg.threads, cfg.sim_dt, cfg.noslip_iterations,
-                                    cfg.warp_envs, cfg.warp_constraints)
+                                    cfg.warp_envs, cfg.warp_constraints,
+                                    cfg.sleep_tolerance if cfg.sleep else 0.0)
         self.impl = self.physics.impl
         self.mj_model = m
         self.bank_qpos = jnp.asarray(bank_qpos, jnp.float32)

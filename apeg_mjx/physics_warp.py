@@ -17,6 +17,7 @@ import copy
 import jax
 import jax.numpy as jnp
 import mujoco
+import numpy as np
 
 from apeg_mjx.physics import (
     C_FIELDS,
@@ -34,12 +35,17 @@ CONTACTS_PER_ENV = 256
 
 class WarpPhysics(Physics):
     """MJX-Warp on JAX's default device for calls of at most ``envs`` envs, ``constraints``
-    constraint rows per env."""
+    constraint rows per env, and island sleeping where ``sleep_tolerance`` > 0.
+
+    Sleeping: every tree starts each simulation awake (Warp refuses ``mjSLEEP_INIT``; the
+    compact state carries no sleep state) and one at rest falls asleep after MuJoCo's 10
+    steps; the arm, actuated, never sleeps. ``awake_log``: a list here gets, per simulated
+    step, the number of awake trees of every env (``jax.debug.callback``; experiments)."""
 
     impl = "warp"
 
     def __init__(self, world, collision_checks: int, collision_depth: float, sim_dt: float,
-                 envs: int, constraints: int):
+                 envs: int, constraints: int, sleep_tolerance: float = 0.0):
         from mujoco import mjx
 
         from apeg_mjx.camera import pixel_rays
@@ -49,6 +55,10 @@ class WarpPhysics(Physics):
         m.opt.timestep = sim_dt
         # Warp never resets a diverged world itself, and refuses the flag that says so
         m.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+        if sleep_tolerance > 0:
+            m.opt.enableflags |= int(mujoco.mjtEnableBit.mjENBL_SLEEP)
+            m.opt.sleep_tolerance = sleep_tolerance
+        self.awake_log: list | None = None
         self.mx = mjx.put_model(m, impl="warp")
         self.full0 = mjx.make_data(m, impl="warp", naconmax=CONTACTS_PER_ENV * int(envs),
                                    njmax=int(constraints))
@@ -71,6 +81,12 @@ class WarpPhysics(Physics):
     def _hit(self, d):
         return sensor_collided(d.sensordata, self.collision_depth, jnp)
 
+    def _hit_logging_awake(self, d):
+        if self.awake_log is not None:
+            jax.debug.callback(lambda n: self.awake_log.append(np.array(n).ravel()),
+                               d._impl.ntree_awake)
+        return self._hit(d)
+
     def kinematic_move(self, data, q_from, q_to, check: bool = True):
         moved = self.placed(data, q_to)
         if not check:
@@ -87,7 +103,8 @@ class WarpPhysics(Physics):
 
     def simulate(self, data, starts, targets, grip, active=None, noslip_from=None):
         # MJX-Warp has no no-slip solver: ``noslip_from`` changes nothing here.
-        d, hit = self.driven_steps(self.full(data), starts, targets, grip, self._hit)
+        d, hit = self.driven_steps(self.full(data), starts, targets, grip,
+                                   self._hit_logging_awake)
         return self.compact(d), hit, sensor_held(d.sensordata, jnp)
 
     def render(self, data, chunks: int = 1):

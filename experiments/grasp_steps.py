@@ -69,12 +69,17 @@ def fixed_grasps(scenes, per_case: int):
 
 
 def run_setting(world, scenes, case, act, impl: str, dt: float, factor: float, threads: int,
-                jitter: float = 0.0):
+                jitter: float = 0.0, setup=None, **env_kw):
+    """The fixed grasps executed on ``impl`` at timestep ``dt`` (0: the backend's) with every
+    phase's duration times ``factor``; ``env_kw``: other EnvConfig fields; ``setup(env)`` runs
+    before the compile."""
     base = EnvConfig()
     cfg = EnvConfig(impl=impl, threads=threads, sim_dt=dt, warp_envs=len(case),
-                    **{p: getattr(base, p) * factor for p in PHASES})
+                    **{p: getattr(base, p) * factor for p in PHASES}, **env_kw)
     loop = ClosedLoop.build(world, scenes, cfg)
     env = loop.env
+    if setup is not None:
+        setup(env)
     G = len(case)
     if jitter:  # every object's start moved by up to +-jitter m in x, y and z
         shift = np.zeros(env.bank_qpos.shape, np.float32)
@@ -95,7 +100,7 @@ def run_setting(world, scenes, case, act, impl: str, dt: float, factor: float, t
     outcome, grasped = jax.device_get(compiled(keys, act))
     secs = time.perf_counter() - t0
     steps = sum(env.grasp_phase_steps().values())
-    return {"impl": env.impl, "dt": dt, "factor": factor, "jitter": jitter, "steps": steps,
+    return {"impl": env.impl, "dt": env.dt, "factor": factor, "jitter": jitter, "steps": steps,
             "outcome": outcome.tolist(), "grasped": grasped.tolist(), "seconds": secs,
             "grasps_per_s": G / secs}
 
