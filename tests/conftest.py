@@ -17,9 +17,9 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
 
 # The physics backends a backend-parametrized fixture runs on: MJX-JAX and MJX-Warp compile for
 # minutes on a CPU (slow); warp needs warp-lang (in the test extra), and says so where missing.
-_NO_WARP = pytest.mark.skipif(importlib.util.find_spec("warp") is None,
+NO_WARP = pytest.mark.skipif(importlib.util.find_spec("warp") is None,
                               reason="warp-lang is not installed: pip install '.[test]'")
-WARP = pytest.param("warp", marks=[pytest.mark.slow, _NO_WARP])
+WARP = pytest.param("warp", marks=[pytest.mark.slow, NO_WARP])
 BACKENDS = ["c", pytest.param("jax", marks=pytest.mark.slow), WARP]
 
 

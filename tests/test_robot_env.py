@@ -151,20 +151,28 @@ def test_view_table_keeps_only_reachable_views(mink_ik, tmp_path, monkeypatch):
     np.testing.assert_array_equal(again.joints, table.joints)
 
 
-def _box_env(impl: str):
+def _box_env(impl: str, **env_kw):
     from apeg_mjx.env import BatchedGraspEnv, EnvConfig, GraspEnv, scene_bank
 
     scene = Scene("Give me the block", "block", ("block_red",),
                   np.array([[0.05, 0.0, 0.02, 1.0, 0.0, 0.0, 0.0]]), (0,))
     world = build_world(scene)
     bank_q, bank_t = scene_bank(world, [scene])
-    return BatchedGraspEnv(GraspEnv(world, bank_q, bank_t, EnvConfig(impl=impl, warp_envs=2)))
+    return BatchedGraspEnv(GraspEnv(world, bank_q, bank_t, EnvConfig(impl=impl, warp_envs=2,
+                                                                  **env_kw)))
 
 
 @pytest.fixture(scope="session", params=BACKENDS)
 def box_env(request):
-    """The isolated 4 cm box, 2 envs, on each physics backend."""
-    return _box_env(request.param)
+    """The isolated 4 cm box, 2 envs, on each physics backend; warp with island sleeping (its
+    awake run is the isolated grasps' of test_grasp_physics), logging the trees awake."""
+    if request.param != "warp":
+        return _box_env(request.param)
+    with pytest.raises(ValueError, match="EnvConfig.sleep needs impl='warp'"):
+        _box_env("c", sleep=True)
+    env = _box_env("warp", sleep=True)
+    env.env.physics.awake_log = []
+    return env
 
 
 def _action(positions, view_q):
@@ -199,9 +207,14 @@ def test_grasp_box_succeeds_empty_table_fails(box_env, view_q):
     # The camera is at the next view and sees the box in env 1 only.
     seg = np.asarray(out.obs.seg)
     assert not np.any(seg[0] == 0) and np.any(seg[1] == 0)
+    if box_env.env.impl == "warp":  # the resting box slept until the gripper reached it
+        awake = np.concatenate(box_env.env.physics.awake_log)  # the arm (never asleep), the box
+        assert awake.min() == 1 and awake.max() == 2
 
 
 def test_a_state_cut_to_its_physics_inputs_steps_the_same(box_env, view_q):
+    if box_env.env.impl == "warp":
+        pytest.skip("warp's env state is the compact one already (as c's, tested here)")
     """What eval's partial file keeps (``compact_state``): expanded on a template state whose
     other Data fields are stale (a fresh reset's), the next grasp step gives the same state,
     bit for bit, as the whole state did."""
