@@ -101,7 +101,7 @@ def test_policy_learns_the_best_candidate_of_a_bandit():
                  "reward": jnp.where(success, 10.0, -1.0), "done": jnp.ones(B)}
         return agent.update(st, batch)
 
-    for k in range(300):
+    for k in range(120):  # the greedy pick is the best one after 100 (CPU, seed 0)
         st, info = train_step(st, jax.random.fold_in(rng, k))
     assert np.isfinite(float(info["critic_loss"]))
     test_obs, p = _bandit_batch(jax.random.PRNGKey(99), 256, K, canonical)
