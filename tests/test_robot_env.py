@@ -212,9 +212,9 @@ def test_grasp_box_succeeds_empty_table_fails(box_env, view_q):
         assert awake.min() == 1 and awake.max() == 2
 
 
+# not on warp: its env state is the compact one already, as c's (run here)
+@pytest.mark.parametrize("box_env", BACKENDS[:2], indirect=True)
 def test_a_state_cut_to_its_physics_inputs_steps_the_same(box_env, view_q):
-    if box_env.env.impl == "warp":
-        pytest.skip("warp's env state is the compact one already (as c's, tested here)")
     """What eval's partial file keeps (``compact_state``): expanded on a template state whose
     other Data fields are stale (a fresh reset's), the next grasp step gives the same state,
     bit for bit, as the whole state did."""
