@@ -1,17 +1,17 @@
 """The grasp module's top-scored candidate, executed in MJX physics, on isolated objects.
 
-On each physics backend (MuJoCo C and MJX). The real pipeline: the env renders the start view,
-``ClosedLoop.propose`` grounds, crops the target's cloud and generates candidates, the most
-confident one is executed. 10 settled random poses each of a 4 cm box and a 66 mm soda can (lying
-on its side); at least 90 % must be lifted, and no candidate may exceed the stroke or collide
-with the observed cloud.
+On each physics backend (MuJoCo C, MJX, MJX-Warp with island sleeping). The real pipeline: the
+env renders the start view, ``ClosedLoop.propose`` grounds, crops the target's cloud and
+generates candidates, the most confident one is executed. 10 settled random poses each of a 4 cm
+box and a 66 mm soda can (lying on its side); at least 90 % must be lifted, and no candidate may
+exceed the stroke or collide with the observed cloud.
 """
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import BACKENDS
+from conftest import BACKENDS, WARP
 
 from apeg_mjx.assets.ur5e_robotiq import FINGER_STROKE
 from apeg_mjx.env import SUCCESS
@@ -23,7 +23,8 @@ OBJECTS = ("block_red", "can_soda")
 
 @pytest.fixture(scope="module", params=BACKENDS)
 def isolated_run(request):
-    """The pipeline's top candidate on every isolated pose, on each physics backend."""
+    """The pipeline's top candidate on every isolated pose, on each physics backend (warp with
+    sleeping on, logging the trees awake; its awake run is test_robot_env's box grasp)."""
     from apeg_mjx.env import EnvConfig
     from apeg_mjx.loop import ClosedLoop
     from apeg_mjx.world import build_world
@@ -31,7 +32,10 @@ def isolated_run(request):
     scenes = isolated_scenes(OBJECTS, SEEDS)
     world = build_world(scenes[0])
     n = len(scenes)
-    loop = ClosedLoop.build(world, scenes, EnvConfig(impl=request.param, warp_envs=n))
+    sleep = {"sleep": True} if request.param == "warp" else {}
+    loop = ClosedLoop.build(world, scenes, EnvConfig(impl=request.param, warp_envs=n, **sleep))
+    if sleep:
+        loop.env.physics.awake_log = []
 
     @jax.jit
     def run(keys):
@@ -42,12 +46,19 @@ def isolated_run(request):
         return prop, best, out.info["outcome"], out.info["grasped"]
 
     prop, best, outcome, grasped = jax.device_get(run(jax.random.split(jax.random.PRNGKey(0), n)))
-    return scenes, prop, best, outcome, grasped
+    return scenes, prop, best, outcome, grasped, loop.env.physics
+
+
+def test_sleep_is_refused_off_warp():
+    from apeg_mjx.env import EnvConfig
+
+    with pytest.raises(ValueError, match="EnvConfig.sleep needs impl='warp'"):
+        EnvConfig(impl="c", sleep=True)
 
 
 @pytest.mark.parametrize("index", range(len(OBJECTS)), ids=OBJECTS)
 def test_top_candidate_lifts_isolated_object(isolated_run, index):
-    _, prop, _, outcome, grasped = isolated_run
+    _, prop, _, outcome, grasped, _ = isolated_run
     rows = slice(index * SEEDS, (index + 1) * SEEDS)
     assert np.all(prop.target[rows] == index)  # the grounded object is the one on the table
     assert np.all(prop.mask[rows].any(-1))
@@ -57,5 +68,15 @@ def test_top_candidate_lifts_isolated_object(isolated_run, index):
 
 
 def test_no_candidate_exceeds_the_stroke(isolated_run):
-    _, prop, _, _, _ = isolated_run
+    _, prop, _, _, _, _ = isolated_run
     assert np.all(prop.width[prop.mask] <= FINGER_STROKE + 1e-6)
+
+
+@pytest.mark.parametrize("isolated_run", [WARP], indirect=True)  # the backend with sleeping
+def test_settled_objects_sleep_until_the_gripper_reaches_them(isolated_run):
+    # per env and step, the trees awake: the arm (actuated, never asleep), the object on the
+    # table and the one parked beside it; every tree starts awake
+    awake = np.concatenate(isolated_run[-1].awake_log)
+    assert awake[0] == 3 and awake.min() == 1, "settled objects never fell asleep"
+    asleep_at = np.argmax(awake == 1)
+    assert np.any(awake[asleep_at:] == 2), "no object woke up when the gripper reached it"

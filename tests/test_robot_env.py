@@ -164,15 +164,9 @@ def _box_env(impl: str, **env_kw):
 
 @pytest.fixture(scope="session", params=BACKENDS)
 def box_env(request):
-    """The isolated 4 cm box, 2 envs, on each physics backend; warp with island sleeping (its
-    awake run is the isolated grasps' of test_grasp_physics), logging the trees awake."""
-    if request.param != "warp":
-        return _box_env(request.param)
-    with pytest.raises(ValueError, match="EnvConfig.sleep needs impl='warp'"):
-        _box_env("c", sleep=True)
-    env = _box_env("warp", sleep=True)
-    env.env.physics.awake_log = []
-    return env
+    """The isolated 4 cm box, 2 envs, on each physics backend (warp awake: its sleeping run is
+    test_grasp_physics's)."""
+    return _box_env(request.param)
 
 
 def _action(positions, view_q):
@@ -207,9 +201,6 @@ def test_grasp_box_succeeds_empty_table_fails(box_env, view_q):
     # The camera is at the next view and sees the box in env 1 only.
     seg = np.asarray(out.obs.seg)
     assert not np.any(seg[0] == 0) and np.any(seg[1] == 0)
-    if box_env.env.impl == "warp":  # the resting box slept until the gripper reached it
-        awake = np.concatenate(box_env.env.physics.awake_log)  # the arm (never asleep), the box
-        assert awake.min() == 1 and awake.max() == 2
 
 
 # not on warp: its env state is the compact one already, as c's (run here)
