@@ -64,7 +64,7 @@ class EnvConfig:
                       "warp (MJX-Warp, needs warp-lang), auto (c; see physics.AUTO_IMPL)",
                       choices=IMPLS)
     threads: int = field(0, "CPU threads of the c backend (0 = all cores)")
-    sim_dt: float = field(0.0, "physics timestep, s; 0 = the backend's (c 0.004, jax 0.002: "
+    sim_dt: float = field(0.0, "physics timestep, s; 0 = the backend's (c 0.003, jax 0.002: "
                           "physics.DEFAULT_SIM_DT)")
     approach_distance: float = field(0.10, "pre-grasp offset along the gripper axis, m")
     lift_height: float = field(0.20, "lift after closing, m (a long object pinched off its "
