@@ -10,17 +10,18 @@ start view, the confidence pick first; repeated where B is larger than their cou
   candidates), two programs called in turn as the loop does -> cycles/s;
 
 for ``c`` (MuJoCo C, ``mujoco.batch.Batch``) at 1 thread and at every core, and for ``jax``
-(MJX) or ``warp`` at the batch sizes given; with compile seconds, the share of a cycle spent in
-MuJoCo C (host), the outcome counts (success / failure / infeasible / no grasp) and the rate of
-outcomes (class and object lifted) equal to the largest ``c`` row's on the same grasps. The
+(MJX) or ``warp`` (MJX-Warp, awake and with island sleeping) at the batch sizes given; with
+compile seconds, the share of a cycle spent in MuJoCo C (host), the outcome counts (success /
+failure / infeasible / no grasp) and the rate of outcomes (class and object lifted) equal to the
+largest ``c`` row's on the same grasps. The
 reference column is ``mj_step`` on one thread of this host on the same model.
 
 Rows already in ``--json`` (same level, backend, threads and batch) are kept and not rerun, so
 a long sweep continues over several calls.
 
     python experiments/bench_backends.py                         # CPU: c at batch 8, jax at 2
-    python experiments/bench_backends.py --levels moderate severe --c 1:32 16:256 16:1024 \
-        --jax-batch 256                                          # a 16-core GPU host
+    python experiments/bench_backends.py --levels moderate severe --c 1:32 16:1024 \
+        --jax-batch 256 --warp-batch 256 --warp-sleep 0.03       # a 16-core GPU host
 """
 
 from __future__ import annotations
@@ -70,12 +71,16 @@ def compiled(fn, *args):
     return c, time.perf_counter() - t0
 
 
-def time_backend(world, scenes, grasps, impl: str, threads: int, B: int, reps: int) -> dict:
+def time_backend(world, scenes, grasps, impl: str, threads: int, B: int, reps: int,
+                 sleep_tolerance: float = 0.0) -> dict:
+    """One row: ``impl`` at batch ``B``; warp with island sleeping where ``sleep_tolerance`` > 0."""
     case, act = grasps
     pick = np.arange(B) % len(case)
     case_b = jnp.asarray(case[pick])
     act_b = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[pick]), act)
-    loop = ClosedLoop.build(world, scenes, EnvConfig(impl=impl, threads=threads, warp_envs=B))
+    sleep = {"sleep": True, "sleep_tolerance": sleep_tolerance} if sleep_tolerance else {}
+    loop = ClosedLoop.build(world, scenes, EnvConfig(impl=impl, threads=threads, warp_envs=B,
+                                                     **sleep))
     env = loop.env
     keys = jax.random.split(jax.random.PRNGKey(0), B)
     f_reset, reset_s = compiled(jax.jit(jax.vmap(env.reset_to)), keys, case_b)
@@ -96,6 +101,7 @@ def time_backend(world, scenes, grasps, impl: str, threads: int, B: int, reps: i
     prop_t = (time.perf_counter() - t0) / reps
     outcome = np.asarray(out.info["outcome"])
     return {"impl": env.impl, "threads": threads if env.impl == "c" else None, "batch": B,
+            "sleep_tolerance": sleep_tolerance,
             "device": str(jax.devices()[0].device_kind), "cpu_cores": os.cpu_count(),
             "compile_s": reset_s + grasp_s + prop_s, "grasps_per_s": B / grasp_t,
             "cycles_per_s": B / (grasp_t + prop_t),
@@ -122,6 +128,8 @@ def main(argv=None):
                    help="MJX batch sizes (none: no MJX rows)")
     p.add_argument("--warp-batch", type=int, nargs="*", default=[],
                    help="MJX-Warp batch sizes (where warp imports)")
+    p.add_argument("--warp-sleep", type=float, nargs="*", default=[], metavar="TOLERANCE",
+                   help="also each warp batch with island sleeping at these sleep tolerances")
     p.add_argument("--per-case", type=int, default=40, help="fixed grasps per case (at most)")
     p.add_argument("--reps", type=int, default=3)
     p.add_argument("--json", default=None)
@@ -134,21 +142,23 @@ def main(argv=None):
     if args.json and os.path.exists(args.json):
         with open(args.json) as f:
             rows = json.load(f)["rows"]
-    key = lambda r: (r["level"], r["impl"], r["threads"], r["batch"])  # noqa: E731
+    key = lambda r: (r["level"], r["impl"], r["threads"], r["batch"],  # noqa: E731
+                     r.get("sleep_tolerance", 0.0))
     for level in args.levels:
-        runs = [("c", int(t) or default_threads(), int(B))
+        runs = [("c", int(t) or default_threads(), int(B), 0.0)
                 for t, B in (r.split(":") for r in args.c)]
-        runs += [(impl, None, B) for impl in ("jax", "warp")
-                 for B in getattr(args, f"{impl}_batch")]
+        runs += [("jax", None, B, 0.0) for B in args.jax_batch]
+        runs += [("warp", None, B, tol) for B in args.warp_batch for tol in [0.0, *args.warp_sleep]]
         runs = [r for r in runs if (level, *r) not in {key(q) for q in rows}]
         if not runs:
             continue
         scenes = load_cases(CASES[level])
         world, case, act, _ = fixed_grasps(scenes, args.per_case)
         console.print(f"{level}: {len(case)} fixed grasps on {len(scenes)} cases")
-        for impl, threads, B in runs:
+        for impl, threads, B, tol in runs:
             r = {"level": level, "objects": len(scenes[0].object_names), "fixed_grasps": len(case),
-                 **time_backend(world, scenes, (case, act), impl, threads or 1, B, args.reps)}
+                 **time_backend(world, scenes, (case, act), impl, threads or 1, B, args.reps,
+                                tol)}
             console.log({k: v for k, v in r.items() if k not in ("outcome", "grasped")})
             rows.append(r)
             if args.json:
@@ -162,7 +172,9 @@ def main(argv=None):
         same = [q for q in rows if q["level"] == r["level"]]
         jax_best = max([q["cycles_per_s"] for q in same if q["impl"] == "jax"] or [float("nan")])
         ref = max([q for q in same if q["impl"] == "c"], key=lambda q: q["batch"], default=None)
-        t.add_row(r["level"], str(r["objects"]), r.get("device", "?"), r["impl"],
+        tol = r.get("sleep_tolerance", 0.0)
+        t.add_row(r["level"], str(r["objects"]), r.get("device", "?"),
+                  r["impl"] + (f", sleep {tol:g}" if tol else ""),
                   str(r["threads"] or "-"), str(r["batch"]), f"{r['compile_s']:.1f}",
                   f"{r['grasps_per_s']:.2f}", f"{r['cycles_per_s']:.2f}",
                   f"{r['cycles_per_s'] / jax_best:.1f}",

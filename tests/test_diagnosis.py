@@ -26,7 +26,9 @@ def _traced_box_grasps(pad_friction: float):
 
     scenes = isolated_scenes(("block_red",), 3)
     world = build_world(scenes[0], gripper=GripperConfig(pad_friction=pad_friction))
-    loop = ClosedLoop.build(world, scenes, EnvConfig(impl="c"))
+    # at the 2 ms reference step: the slip is under test (at c's 3 ms one of the three pinched
+    # slippery boxes is squeezed into a diverging simulation, reset and counted as such)
+    loop = ClosedLoop.build(world, scenes, EnvConfig(impl="c", sim_dt=0.002))
     env, n = loop.env, len(scenes)
 
     @jax.jit
