@@ -73,6 +73,22 @@ def summarize(rows) -> dict:
     return out
 
 
+def value_auc(values, outcomes) -> float:
+    """How well ``values`` (a critic's, one per grasp) rank the executed grasps' ``outcomes``:
+    the probability that a successful grasp got a higher value than a failed or infeasible one
+    (ties count half; Mann-Whitney U / (n_success n_other)). 0.5: no better than chance; NaN
+    where either kind is missing."""
+    from scipy.stats import mannwhitneyu
+
+    values, outcomes = np.asarray(values, float), np.asarray(outcomes)
+    executed = outcomes != NO_GRASP
+    win = values[executed & (outcomes == SUCCESS)]
+    lose = values[executed & (outcomes != SUCCESS)]
+    if len(win) == 0 or len(lose) == 0:
+        return float("nan")
+    return float(mannwhitneyu(win, lose).statistic / (len(win) * len(lose)))
+
+
 def read_episodes(path: pathlib.Path) -> list[dict]:
     """The episode rows of an ``episodes.csv`` (none if the file does not exist); a file of
     other columns or with a bad row is a ``ValueError`` naming it."""

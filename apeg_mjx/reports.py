@@ -125,14 +125,15 @@ def figures(out: pathlib.Path, rows) -> None:
 
 def learning_curve(path: pathlib.Path, rows: list[dict]) -> None:
     """A training run's curve as a PNG at ``path``: grasp success, episode target success,
-    reward, losses and temperature per iteration (``rows``: train's metrics.jsonl lines)."""
+    reward, losses and temperature, the policy's entropy and the critic's diagnostics
+    (``trainer.critic_diagnostics``) per iteration (``rows``: train's metrics.jsonl lines)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     it = np.array([r["iteration"] for r in rows])
-    fig, ax = plt.subplots(1, 3, figsize=(13, 3.6))
+    fig, ax = plt.subplots(1, 4, figsize=(17, 3.6))
     gsr = np.array([r["grasp_success_rate"] for r in rows], float)
     ax[0].plot(it, gsr, ".", alpha=0.4, label="grasp success (iteration)")
     cum = np.cumsum([r["grasp_successes"] for r in rows]) / np.maximum(
@@ -152,5 +153,9 @@ def learning_curve(path: pathlib.Path, rows: list[dict]) -> None:
     ax[2].plot(it, [r["alpha"] for r in rows], label="alpha")
     ax[2].set_xlabel("iteration")
     ax[2].legend(fontsize=7)
+    for k in ("entropy", "q_spread", "q_chosen", "replay_positive"):  # trainer's diagnostics
+        ax[3].plot(it, [r.get(k, np.nan) for r in rows], label=k)
+    ax[3].set_xlabel("iteration")
+    ax[3].legend(fontsize=7)
     fig.tight_layout()
     atomic_write_bytes(path, _png(fig))

@@ -260,7 +260,8 @@ def main(argv=None) -> int:
           f"last {last['env_steps_per_s']:.1f} env-steps/s; wrote {cfgs[0].out}")
     for name, r in summary.get("heldout", {}).items():
         print(f"held-out {name:>13}: TSR {fmt_mean_std(r['TSR'])}  GSR {fmt_mean_std(r['GSR'])}  "
-              f"AGM {fmt_mean_std(r['AGM'])} ({r['episodes']} episodes, {r['grasps']} grasps)")
+              f"AGM {fmt_mean_std(r['AGM'])} ({r['episodes']} episodes, {r['grasps']} grasps; "
+              f"critic AUC {r['critic_auc']:.2f})")
     return 0
 
 

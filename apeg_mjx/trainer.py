@@ -18,7 +18,7 @@ from apeg_mjx.dsac import replay
 from apeg_mjx.dsac.agent import DSAC, AgentState, DSACConfig
 from apeg_mjx.env import INFEASIBLE, NO_GRASP, SUCCESS, EnvConfig, State
 from apeg_mjx.loop import ClosedLoop, LoopConfig, Proposal
-from apeg_mjx.metrics import episode_metrics, summarize
+from apeg_mjx.metrics import episode_metrics, summarize, value_auc
 from apeg_mjx.sharding import (
     check_divisible,
     env_sharding,
@@ -119,6 +119,32 @@ def make_scenes(cfg: TrainConfig, count: int):
 TRAIN, GREEDY, CONFIDENCE, SAMPLE, RANDOM = 0, 1, 2, 3, 4
 HELDOUT_METHODS = {"policy": GREEDY, "policy_sample": SAMPLE, "confidence": CONFIDENCE,
                    "random": RANDOM}
+
+
+def critic_diagnostics(agent, st, obs, mask, action, buf) -> tuple[dict, jax.Array]:
+    """What says whether the critic can tell the candidates apart, and the value (B,) it gives
+    each env's chosen candidate (for its accuracy on held-out outcomes). The means:
+
+    - ``q_chosen``: the critic's value (min of the twin Q) of the chosen candidate, averaged
+      over envs with a candidate;
+    - ``q_spread``: the range (max - min) of that value over an env's valid candidates,
+      averaged over envs with at least two;
+    - ``replay_positive``: the share of the replay's filled rows with a positive reward (a
+      grasp that lifted an object).
+    """
+    q1, q2 = agent.q(st.critic, obs)
+    q = jnp.minimum(q1, q2)
+    hi = jnp.max(jnp.where(mask, q, -jnp.inf), -1)
+    lo = jnp.min(jnp.where(mask, q, jnp.inf), -1)
+    has, several = jnp.any(mask, -1), jnp.sum(mask, -1) >= 2
+    chosen = jnp.take_along_axis(q, action[:, None], -1)[:, 0]
+    filled = jnp.arange(buf.capacity) < buf.size
+
+    def mean(x, where):
+        return jnp.sum(jnp.where(where, x, 0.0)) / jnp.maximum(jnp.sum(where), 1)
+
+    return {"q_chosen": mean(chosen, has), "q_spread": mean(hi - lo, several),
+            "replay_positive": mean(buf.data["reward"] > 0, filled)}, chosen
 
 
 class Trainer:
@@ -261,8 +287,8 @@ class Trainer:
         rng, r_act, r_reset, r_prop, r_upd = jax.random.split(c.rng, 5)
         eps = jnp.where(training, self.epsilon(c.iteration),
                         jnp.where(mode == CONFIDENCE, 1.0, 0.0))
-        a = self.agent.act(c.agent, self.loop.policy_obs(c.prop), r_act, eps,
-                           greedy=mode == GREEDY)
+        obs = self.loop.policy_obs(c.prop)
+        a = self.agent.act(c.agent, obs, r_act, eps, greedy=mode == GREEDY)
         uniform = jax.random.categorical(jax.random.fold_in(r_act, 1),
                                          jnp.where(c.prop.mask, 0.0, -jnp.inf), axis=-1)
         a = jnp.where(mode == RANDOM, uniform, a)
@@ -299,8 +325,10 @@ class Trainer:
             agent, info = c.agent, zeros
         outcome = nxt.info["outcome"]
         executed = outcome != NO_GRASP
+        diagnostics, q_chosen = critic_diagnostics(self.agent, c.agent, obs, c.prop.mask, a, buf)
         metrics = {
             **info,
+            **diagnostics,
             "epsilon": eps,
             "reward": jnp.mean(nxt.reward),
             "grasps": jnp.sum(executed),
@@ -311,7 +339,7 @@ class Trainer:
             "nonfinite": jnp.sum(nxt.metrics["nonfinite"] - c.env.metrics["nonfinite"]),
             "buffer": buf.size,
         }
-        per_env = {"outcome": outcome, "target": nxt.done, "ended": ended}
+        per_env = {"outcome": outcome, "target": nxt.done, "ended": ended, "q_chosen": q_chosen}
         it = c.iteration + training.astype(jnp.int32)
         return Carry(env, prop, agent, buf, rng, it), metrics, per_env
 
@@ -321,12 +349,13 @@ class Trainer:
 
         Returns per method (``HELDOUT_METHODS``: also a uniform draw, ``random``) eval's
         summary (``metrics.summarize``: TSR, AGM, GSR as (mean, std) over rounds, episodes,
-        grasps) of those episodes.
+        grasps) of those episodes, and ``critic_auc``: how well the critic's value of each
+        chosen candidate ranked its outcome (``metrics.value_auc``, over all cycles run).
         """
         out = {}
         A, B = self.cfg.max_attempts, self.cfg.num_envs
         for name, mode in HELDOUT_METHODS.items():
-            rows = []
+            rows, values, outcomes = [], [], []
             for r in range(rounds):
                 env, prop = self.start(jax.random.PRNGKey(seed + r), True)
                 # A copy of the agent and buffer: iterate donates its carry, and the caller's
@@ -338,12 +367,15 @@ class Trainer:
                     c, _, pe = self.iterate(c, jnp.int32(mode))
                     pe = to_host(pe)
                     outcome[k], target[k] = pe["outcome"], pe["target"]
+                    values += pe["q_chosen"].tolist()
+                    outcomes += pe["outcome"].tolist()
                 # An env's first episode ends at its target or at the attempt limit, as
                 # episode_metrics counts it; later cycles belong to its next episode.
                 rows += [{"level": "heldout", "method": name, "round": r,
                           **episode_metrics(outcome[:, e], target[:, e], np.zeros(A), 0.0, A)}
                          for e in range(B)]
-            out[name] = summarize(rows)[("heldout", name)]
+            out[name] = {**summarize(rows)[("heldout", name)],
+                         "critic_auc": value_auc(values, outcomes)}
         return out
 
 

@@ -8,7 +8,7 @@ import pytest
 from apeg_mjx.env import FAILURE, INFEASIBLE, NO_GRASP, SUCCESS
 from apeg_mjx.eval import main, run
 from apeg_mjx.methods import METHODS
-from apeg_mjx.metrics import episode_metrics, summarize
+from apeg_mjx.metrics import episode_metrics, summarize, value_auc
 from apeg_mjx.protocol import EvalConfig
 
 pytestmark = pytest.mark.slow  # compiles the closed loop / runs whole evaluations or trainings
@@ -25,6 +25,14 @@ def test_episode_metrics_match_a_hand_made_log():
     # The attempt limit ends an episode without the target; a no-grasp cycle is not a grasp.
     m = episode_metrics([NO_GRASP, FAILURE, SUCCESS], [False, False, True], [1, 1, 1], 0.0, 2)
     assert (m["target_success"], m["attempts"], m["grasps"], m["no_grasp"]) == (0, 2, 1, 1)
+
+
+def test_value_auc_counts_pairs_ranked_right():
+    # successes 3 and 1 against the failure 2 and the infeasible 0: 3>2, 3>0, 1>0 right, 1<2
+    # wrong; the no-grasp cycle (value 9) is no grasp; a tie counts half
+    assert value_auc([3, 2, 1, 0, 9], [SUCCESS, FAILURE, SUCCESS, INFEASIBLE, NO_GRASP]) == 0.75
+    assert value_auc([1, 1], [SUCCESS, FAILURE]) == 0.5
+    assert value_auc([1, 2], [FAILURE, FAILURE]) != value_auc([1, 2], [FAILURE, FAILURE])  # NaN
 
 
 def test_summary_means_and_stds_over_rounds():

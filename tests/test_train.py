@@ -45,6 +45,12 @@ def test_short_run_trains_and_writes_its_files(straight):
     for r in rows:
         assert all(np.isfinite(v) for v in r.values())
         assert 0 <= r["grasp_successes"] <= r["grasps"] <= 2
+        assert r["q_spread"] >= 0
+    # the replay's share of lifting grasps, as counted from the buffer itself
+    rewards = np.asarray(carry.buffer.data["reward"])[:int(carry.buffer.size)]
+    assert rows[-1]["replay_positive"] == pytest.approx(np.mean(rewards > 0))
+    for h in summary["heldout"].values():
+        assert np.isnan(h["critic_auc"]) or 0 <= h["critic_auc"] <= 1
 
 
 def test_training_draws_eval_depth_noise_by_default(straight):
