@@ -182,7 +182,7 @@ def test_an_evaluation_killed_at_random_moments_ends_with_the_same_episodes(quic
     rng = random.Random(0)
     for _ in range(3):
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        time.sleep(rng.uniform(5.0, 60.0))
+        time.sleep(rng.uniform(5.0, 45.0))
         if proc.poll() is None:
             proc.send_signal(signal.SIGKILL)
         proc.wait()

@@ -137,7 +137,7 @@ def test_training_killed_at_random_moments_ends_with_the_same_parameters_and_met
     rng = random.Random(1)
     for _ in range(3):
         proc = subprocess.Popen(command(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        time.sleep(rng.uniform(5.0, 45.0))
+        time.sleep(rng.uniform(5.0, 35.0))
         if proc.poll() is None:
             proc.send_signal(signal.SIGKILL)
         proc.wait()
