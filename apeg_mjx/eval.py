@@ -101,7 +101,9 @@ def run(cfg: EvalConfig, progress: bool = True, actor_params=None,
             else:
                 scenes = load_cases(cfg.cases_path / level)
             runner = LevelRunner(scenes, cfg, actor_params, mesh=mesh)
-            task = bar.add_task("eval", total=runner.max_attempts, level=level)
+            todo = (cfg.num_rounds - len(done)) * len(cfg.methods) * len(scenes)
+            task = bar.add_task("eval", total=runner.max_attempts * runner.batches(todo)[1],
+                                level=level)
             rec = recorder if i == 0 else None
             new = run_level(level, scenes, cfg, runner, done, rec,
                             lambda n, task=task: bar.update(task, advance=n),

@@ -38,6 +38,11 @@ from apeg_mjx.sharding import (
 
 PROTOCOL_ROUNDS = 5  # the paper's
 QUICK_ROUNDS = 1  # --quick is a minutes-long check of the whole loop, not a measurement
+# Episodes run at once where ``EvalConfig.batch_episodes`` is 0, by JAX's default backend: the
+# moderate level's 900 episodes in one batch asked a 2-core CPU for an 83 GB buffer in the
+# start program; 300 ran on one H100.
+AUTO_BATCH_EPISODES = {"cpu": 60}
+AUTO_BATCH_EPISODES_ACCELERATOR = 300
 DEFAULT_POLICY = pathlib.Path(__file__).resolve().parent / "data" / "policy.msgpack"
 
 
@@ -68,6 +73,9 @@ class EvalConfig:
     time_limit: float = field(0.0, "stop after this many seconds, keeping the unfinished level's "
                               "state in OUT/partial_<level>.msgpack; the same command continues "
                               "it (to the same results); 0 = none")
+    batch_episodes: int = field(0, "episodes run at once; a level's others run in further "
+                                "batches of that size, one after another (0 = auto: 60 on a "
+                                "CPU, 300 on an accelerator)")
     compile_workers: int = field(0, "programs (start, cycle and the two timed one-env programs) "
                                  "compiled at once before a level runs; 0 = auto: all at once "
                                  "on a GPU, one after another on a CPU")
@@ -88,6 +96,7 @@ class EvalConfig:
         check_range("EvalConfig.threads", self.threads, 0, 4096)
         check_range("EvalConfig.time_limit", self.time_limit, 0.0, 1e7)
         check_range("EvalConfig.compile_workers", self.compile_workers, 0, 64)
+        check_range("EvalConfig.batch_episodes", self.batch_episodes, 0, 1_000_000)
         if self.record and not self.record.endswith(".rrd"):
             raise ValueError(f"EvalConfig.record={self.record!r} must end with .rrd")
 
@@ -100,6 +109,12 @@ class EvalConfig:
     def policy_path(self) -> str:
         """The policy file named by ``policy`` ('' for none)."""
         return str(DEFAULT_POLICY) if self.policy == "shipped" else self.policy
+
+    @property
+    def max_batch(self) -> int:
+        """Episodes run at once: ``batch_episodes``, or where 0 the default backend's."""
+        return self.batch_episodes or AUTO_BATCH_EPISODES.get(jax.default_backend(),
+                                                              AUTO_BATCH_EPISODES_ACCELERATOR)
 
     @property
     def num_rounds(self) -> int:
@@ -157,16 +172,20 @@ class LevelRunner:
         cam = CameraConfig(noise_a=cfg.noise_a, noise_b=cfg.noise_b)
         world = build_world(scenes[0], cam, max_geom_pairs=cfg.max_geom_pairs)
         self.scenes, self.cfg = scenes, cfg
-        episodes = cfg.num_rounds * len(cfg.methods) * len(scenes)  # the level's one batch
-        self.loop = ClosedLoop.build(world, scenes, EnvConfig(impl=cfg.impl, threads=cfg.threads,
-                                                              warp_envs=episodes))
+        mesh = mesh if mesh is not None else make_mesh(1)
+        n_dev = mesh.devices.size
+        episodes = cfg.num_rounds * len(cfg.methods) * len(scenes)
+        # Episodes run at once (a multiple of the device count); more run batch after batch.
+        self.batch_size = -(-min(episodes, cfg.max_batch) // n_dev) * n_dev
+        self.loop = ClosedLoop.build(world, scenes, EnvConfig(
+            impl=cfg.impl, threads=cfg.threads, warp_envs=self.batch_size))
         self.agent = DSAC()
         self.scan = jnp.asarray(scan_views(np.asarray(self.loop.view_pos), self.loop.start_view))
         self.max_attempts = max(len(scenes[0].object_names) // 2, 1)
         self.actor = actor_params
         self.timing_cache = None  # set by prepare
         # Episodes (the batch axis) are split over the mesh's devices.
-        self.mesh = mesh if mesh is not None else make_mesh(1)
+        self.mesh = mesh
         E = env_sharding(self.mesh)
         self.batch_sharding = E
         # The env states and proposals are donated (each cycle overwrites them): the inputs
@@ -182,6 +201,13 @@ class LevelRunner:
         self.perceive_timed = self.perceive_one
         self.grasp_timed = jax.jit(self._grasp_one)
         self.compile_seconds = None  # set by compile
+
+    def batches(self, episodes: int) -> tuple[int, int]:
+        """(episodes per batch, batches) that run ``episodes``: at most ``batch_size`` at
+        once, fewer where that is all (rounded up to the device count)."""
+        n_dev = self.mesh.devices.size
+        size = min(self.batch_size, -(-episodes // n_dev) * n_dev)
+        return size, -(-episodes // size)
 
     def example_obs(self, prop):
         """One unbatched policy observation (to initialise or load actor parameters), from
@@ -290,8 +316,8 @@ class LevelRunner:
 def run_level(level: str, scenes, cfg: EvalConfig, runner: LevelRunner, done_rounds: set,
               recorder=None, progress=None, partial: pathlib.Path | None = None,
               deadline: float | None = None, log=print) -> list[dict] | None:
-    """Every method x every round not in ``done_rounds`` x every case: one batch of envs
-    (its programs compiled first, ``log`` told how long each took).
+    """Every method x every round not in ``done_rounds`` x every case, in batches of envs
+    (``runner.batches``; the programs compiled first, ``log`` told how long each took).
 
     The batch's state after each cycle goes to ``partial``; past ``deadline``
     (``time.perf_counter`` seconds) None is returned; a later call with the same settings continues
@@ -307,23 +333,30 @@ def run_level(level: str, scenes, cfg: EvalConfig, runner: LevelRunner, done_rou
     grid = np.array([(r, m, c) for r in todo for m in range(len(methods))
                      for c in range(len(scenes))])
     n_real = len(grid)
-    # Padded with copies of the last episode to a multiple of the device count (dropped below;
-    # per-episode keys come from jax.random.split, whose first rows do not depend on the count).
-    n_dev = runner.mesh.devices.size
-    grid = np.concatenate([grid, np.repeat(grid[-1:], -n_real % n_dev, 0)])
+    # Batches of ``size`` episodes (a multiple of the device count), run one after another;
+    # the last is padded with copies of the last episode (dropped below; per-episode keys come
+    # from the episode ids, so a copy's or a batch's neighbours change nothing but rounding).
+    size, n_batches = runner.batches(n_real)
+    grid = np.concatenate([grid, np.repeat(grid[-1:], n_batches * size - n_real, 0)])
     rounds, meth, cases = grid[:, 0], grid[:, 1], grid[:, 2]
     ids = episode_ids(rounds, [METHOD_INDEX[methods[m]] for m in meth], cases, len(scenes))
-    nbv, use_policy, scan, cases_in, ids_in = put((
-        np.asarray([METHODS[methods[m]][0] for m in meth], np.int32),
-        np.asarray([METHODS[methods[m]][1] == "policy" for m in meth]),
-        np.asarray([METHODS[methods[m]][2] for m in meth]),
-        np.asarray(cases, np.int32), ids), runner.batch_sharding)
+    # The recorder's method of each env (-1: not drawn): the first cases of every method in
+    # the first round run.
+    rec_meth = np.full(len(grid), -1)
+    for m in range(len(methods)):
+        rec_meth[np.nonzero((meth[:n_real] == m) & (rounds[:n_real] == todo[0]))[0]
+                 [:cfg.record_episodes]] = m
     scan_motion = _scan_motion(runner)
-    # The recorder's method of each env (-1: a padding copy); a Recorder draws the first
-    # cases of every method, which are those of the first round run.
-    rec_meth = meth.copy()
-    rec_meth[n_real:] = -1
     rng = jax.random.PRNGKey(cfg.seed)
+
+    def batch_inputs(b):
+        sl = slice(b * size, (b + 1) * size)
+        return put((np.asarray([METHODS[methods[m]][0] for m in meth[sl]], np.int32),
+                    np.asarray([METHODS[methods[m]][1] == "policy" for m in meth[sl]]),
+                    np.asarray([METHODS[methods[m]][2] for m in meth[sl]]),
+                    np.asarray(cases[sl], np.int32), ids[sl]), runner.batch_sharding)
+
+    nbv, use_policy, scan, cases_in, ids_in = batch_inputs(0)
     runner.compile(rng, ids_in, cases_in, nbv, use_policy, scan, cfg.compile_workers,
                    log=log)
     # Each env's keys come from its (round, method, case), so its depth noise does too.
@@ -336,54 +369,68 @@ def run_level(level: str, scenes, cfg: EvalConfig, runner: LevelRunner, done_rou
     meta = {"level": level, "rounds": todo, "methods": methods, "cases": len(scenes),
             "seed": cfg.seed, "policy": cfg.policy, "noise": [cfg.noise_a, cfg.noise_b],
             "max_geom_pairs": cfg.max_geom_pairs, "quick": cfg.quick,
-            "impl": runner.loop.env.impl}
-    first = 0
+            "impl": runner.loop.env.impl, "batch": size}
+    first_batch, first = 0, 0
     if partial is not None and partial.exists():
-        # Env states and proposals are the (sharded) tree; the host-side logs and the cycle
-        # reached travel in the file's metadata (the same on every process).
+        # Env states and proposals are the (sharded) tree; the host-side logs, the batch and
+        # the cycle reached travel in the file's metadata (the same on every process).
         # Only the physics inputs of the env states are kept (compact_state), so that the file
         # is small enough to move between machines: with the whole mjx.Data it was 1.7 GB.
-        (small, prop), saved = load_tree(partial, (compact_state(st), prop),
-                                         runner.batch_sharding,
-                                         f"eval: the unfinished level in {partial}")
-        st = expand_state(small, st)
+        (small, saved_prop), saved = load_tree(partial, (compact_state(st), prop),
+                                               runner.batch_sharding,
+                                               f"eval: the unfinished level in {partial}")
         saved = saved or {}
         if saved.get("settings") != json.loads(json.dumps(meta)):
             raise ValueError(f"{partial} holds an unfinished level run with other settings "
                              f"({saved.get('settings')}) than this one ({meta}); run with "
                              "those or remove the file")
-        first = int(saved["cycle"])
+        first_batch, first = int(saved.get("batch", 0)), int(saved["cycle"])
         logs = {k: np.asarray(saved["logs"][k], v.dtype) for k, v in logs.items()}
         bad = [k for k, v in logs.items() if v.shape != (A, n)]
         if bad:
             raise ValueError(f"{partial}: logs {bad} are not {A} cycles x {n} episodes")
+        if first > 0:  # else the batch starts afresh below
+            st, prop = expand_state(small, st), saved_prop
         if progress is not None:
-            progress(first)
-    for k in range(first, A):
-        t_cycle = time.perf_counter()
-        if recorder is not None:
-            recorder.log_cycle(level, k, st, prop, methods, rec_meth, runner)
-        st, prop, a = runner.cycle(runner.actor, st, prop, jax.random.fold_in(rng, k + 1),
-                                   ids_in, nbv, use_policy, scan)
-        info, done = to_host((st.info, st.done))
-        logs["outcome"][k] = info["outcome"]
-        logs["target"][k] = np.asarray(done)
-        logs["motion"][k] = info["motion_time"] + np.where(np.asarray(scan), scan_motion, 0)
-        if recorder is not None:
-            recorder.log_outcome(level, k, st, methods, rec_meth, a)
-        if progress is not None:
-            progress(1)
-        # A line per cycle as well as the bar: a log file (no terminal) gets no bar updates.
-        log(f"{level}: cycle {k + 1}/{A} in {time.perf_counter() - t_cycle:.1f} s, "
-            f"target grasped in {int(logs['target'][:k + 1, :n_real].any(0).sum())} of "
-            f"{n_real} episodes")
-        if partial is not None and k + 1 < A:
-            # After every cycle: a kill at any moment loses at most the cycle in flight.
-            save_tree(partial, (compact_state(st), prop),
-                      {"settings": meta, "cycle": k + 1,
-                       "logs": {n: v.tolist() for n, v in logs.items()}})
-            if deadline is not None and agreed(time.perf_counter() > deadline):
-                return None
+            progress(first_batch * A + first)
+    for b in range(first_batch, n_batches):
+        sl = slice(b * size, (b + 1) * size)
+        if b > 0:
+            nbv, use_policy, scan, cases_in, ids_in = batch_inputs(b)
+        if b > first_batch or first == 0:
+            if b > 0:
+                st, prop = runner.start(rng, ids_in, cases_in, nbv, scan)
+            k0 = 0
+        else:
+            k0 = first
+        for k in range(k0, A):
+            t_cycle = time.perf_counter()
+            if recorder is not None:
+                recorder.log_cycle(level, k, st, prop, methods, rec_meth[sl], runner)
+            st, prop, a = runner.cycle(runner.actor, st, prop, jax.random.fold_in(rng, k + 1),
+                                       ids_in, nbv, use_policy, scan)
+            info, done = to_host((st.info, st.done))
+            logs["outcome"][k, sl] = info["outcome"]
+            logs["target"][k, sl] = np.asarray(done)
+            logs["motion"][k, sl] = (info["motion_time"]
+                                     + np.where(np.asarray(scan), scan_motion, 0))
+            if recorder is not None:
+                recorder.log_outcome(level, k, st, methods, rec_meth[sl], a)
+            if progress is not None:
+                progress(1)
+            # A line per cycle as well as the bar: a log file (no terminal) gets no bar updates.
+            of_batch = f" of batch {b + 1}/{n_batches}" if n_batches > 1 else ""
+            log(f"{level}: cycle {k + 1}/{A}{of_batch} in {time.perf_counter() - t_cycle:.1f} "
+                f"s, target grasped in {int(logs['target'][:, :n_real].any(0).sum())} of "
+                f"{n_real} episodes")
+            nxt = (b, k + 1) if k + 1 < A else (b + 1, 0)
+            if partial is not None and nxt[0] < n_batches:
+                # After every cycle: a kill at any moment loses at most the cycle in flight.
+                save_tree(partial, (compact_state(st), prop),
+                          {"settings": meta, "batch": nxt[0], "cycle": nxt[1],
+                           "logs": {n: v.tolist() for n, v in logs.items()}})
+                if deadline is not None and agreed(time.perf_counter() > deadline):
+                    return None
     rows = []
     for e in range(n_real):
         m = methods[meth[e]]

@@ -56,13 +56,16 @@ QUICK_TIMEOUT_S = 2400  # measured on the 2-core CPU: 19 min 18 s cold with anot
 def quick_run(tmp_path_factory):
     """The quick evaluation of the moderate level with the shipped policy (the embedded
     default), run as the command, in a subprocess: a hang (the XLA CPU deadlock that
-    apeg_mjx/__init__.py explains and avoids) fails the test instead of stalling the suite."""
+    apeg_mjx/__init__.py explains and avoids) fails the test instead of stalling the suite.
+    Its 12 episodes run in two batches of 6 (``--batch-episodes``), as a protocol level's
+    hundreds do."""
     import subprocess
     import sys
 
     out = tmp_path_factory.mktemp("eval")
     cmd = [sys.executable, "-m", "apeg_mjx.eval", "--quick", "--levels", "moderate",
-           "--rounds", "1", "--out", str(out), "--record", str(out / "episodes.rrd")]
+           "--rounds", "1", "--batch-episodes", "6", "--out", str(out),
+           "--record", str(out / "episodes.rrd")]
 
     def call(extra=()):
         try:
@@ -79,12 +82,15 @@ def quick_run(tmp_path_factory):
     partial = out / "partial_moderate.msgpack"
     assert partial.stat().st_size > 0 and "run the same command again" in first.stdout
     assert not (out / "episodes.csv").exists()
-    assert "moderate: cycle 1/" in first.stdout and "moderate: cycle 2/" not in first.stdout
+    assert "moderate: cycle 1/3 of batch 1/2" in first.stdout
+    assert "moderate: cycle 2/" not in first.stdout
     second = call()
     assert not partial.exists()
-    # The continuation starts at the cycle the first call stopped before.
-    assert "moderate: cycle 2/" in second.stdout and "moderate: cycle 1/" not in second.stdout
-    cfg = EvalConfig(out=str(out), quick=True, levels=("moderate",), rounds=1)
+    # The continuation starts at the cycle the first call stopped before, then runs batch 2.
+    assert "moderate: cycle 2/3 of batch 1/2" in second.stdout
+    assert "moderate: cycle 1/3 of batch 1/2" not in second.stdout
+    assert "moderate: cycle 3/3 of batch 2/2" in second.stdout
+    cfg = EvalConfig(out=str(out), quick=True, levels=("moderate",), rounds=1, batch_episodes=6)
     with (out / "episodes.csv").open() as f:
         summary = summarize(list(csv.DictReader(f)))
     return out, cfg, summary
@@ -178,7 +184,7 @@ def test_an_evaluation_killed_at_random_moments_ends_with_the_same_episodes(quic
     ref_out, _, _ = quick_run
     out = tmp_path / "killed"
     cmd = [sys.executable, "-m", "apeg_mjx.eval", "--quick", "--levels", "moderate",
-           "--rounds", "1", "--out", str(out)]
+           "--rounds", "1", "--batch-episodes", "6", "--out", str(out)]
     rng = random.Random(0)
     for _ in range(3):
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
