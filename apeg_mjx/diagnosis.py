@@ -162,6 +162,8 @@ class Breakdown:
     executed grasp of every episode up to the cycle its target is grasped, per method:
     ``counts[method][column]`` (``COLUMNS``) and ``grasps`` (one dict per classified grasp)."""
 
+    every_episode = True  # run_level passes every episode's method, not a recorded few
+
     def __init__(self, runner, methods):
         env = runner.loop.env
         if env.impl != "c":
@@ -183,7 +185,7 @@ class Breakdown:
         self.physics.qpos_trace = None
         row = {int(e): j for j, e in enumerate(ids)}
         a = np.asarray(jax.device_get(a))
-        if self.finished is None:
+        if self.finished is None or k == 0:  # a batch's first cycle
             self.finished = np.zeros(n, bool)
         pos, rot, target = self.prop
         for e in range(n):

@@ -340,12 +340,15 @@ def run_level(level: str, scenes, cfg: EvalConfig, runner: LevelRunner, done_rou
     grid = np.concatenate([grid, np.repeat(grid[-1:], n_batches * size - n_real, 0)])
     rounds, meth, cases = grid[:, 0], grid[:, 1], grid[:, 2]
     ids = episode_ids(rounds, [METHOD_INDEX[methods[m]] for m in meth], cases, len(scenes))
-    # The recorder's method of each env (-1: not drawn): the first cases of every method in
-    # the first round run.
-    rec_meth = np.full(len(grid), -1)
-    for m in range(len(methods)):
-        rec_meth[np.nonzero((meth[:n_real] == m) & (rounds[:n_real] == todo[0]))[0]
-                 [:cfg.record_episodes]] = m
+    # The recorder's method of each env (-1: not recorded): every episode for a recorder that
+    # says so (``every_episode``: diagnosis.Breakdown), else the first ``record_episodes``
+    # cases of every method in the first round run (a rerun Recorder).
+    rec_meth = np.where(np.arange(len(grid)) < n_real, meth, -1)
+    if not getattr(recorder, "every_episode", False):
+        every = rec_meth.copy()
+        rec_meth[:] = -1
+        for m in range(len(methods)):
+            rec_meth[np.nonzero((every == m) & (rounds == todo[0]))[0][:cfg.record_episodes]] = m
     scan_motion = _scan_motion(runner)
     rng = jax.random.PRNGKey(cfg.seed)
 
