@@ -60,10 +60,12 @@ def test_masked_action_gets_no_probability():
 def test_target_entropy_value():
     np.testing.assert_allclose(float(losses.target_entropy(40)), 0.98 * np.log(40), rtol=1e-6)
     np.testing.assert_allclose(float(losses.target_entropy(1)), 0.0, atol=1e-7)
+    np.testing.assert_allclose(float(losses.target_entropy(40, 0.5)), 0.5 * np.log(40), rtol=1e-6)
 
 
 def _bandit_batch(rng, B, K, canonical):
-    """States of K grasps on a line; grasp k succeeds with probability rising with its x."""
+    """States of K grasps on a line; grasp k succeeds with probability rising with its x, while
+    the generator's confidence falls with x: the confidence pick is the worst grasp."""
     from apeg_mjx.dsac.networks import grasp_as_points
 
     r1, r2 = jax.random.split(rng)
@@ -74,13 +76,35 @@ def _bandit_batch(rng, B, K, canonical):
     pts = jax.vmap(lambda p, r, w: grasp_as_points(p, r, w, canonical))(pos, rot, width)
     cloud = jax.random.normal(r2, (B, 32, 3)) * 0.03
     obs = {"cloud": cloud, "cloud_mask": jnp.ones((B, 32), bool), "grasp_pts": pts,
-           "grasp_feat": jnp.stack([width, jnp.full((B, K), 0.5)], -1),
+           "grasp_feat": jnp.stack([width, 0.5 - 4.0 * x], -1),
            "mask": jnp.ones((B, K), bool)}
     return obs, jnp.clip(0.5 + 9.0 * x, 0.02, 0.98)
 
 
+def test_untrained_actor_is_the_confidence_pick():
+    """With the confidence prior, a fresh actor's logits are w * confidence exactly (its
+    learned residual starts at zero), so its argmax is the most confident candidate."""
+    from apeg_mjx.dsac.agent import DSAC, DSACConfig
+    from apeg_mjx.dsac.networks import canonical_grasp_points
+
+    canonical = jnp.asarray(canonical_grasp_points())
+    obs, _ = _bandit_batch(jax.random.PRNGKey(3), 16, 6, canonical)
+    obs["mask"] = obs["mask"].at[:, 0].set(False)
+    agent = DSAC(DSACConfig(confidence_prior=7.0))
+    st = agent.init(jax.random.PRNGKey(0), jax.tree_util.tree_map(lambda x: x[0], obs))
+    np.testing.assert_allclose(agent.logits(st.actor, obs), 7.0 * obs["grasp_feat"][..., -1],
+                               rtol=1e-6, atol=1e-6)
+    np.testing.assert_array_equal(agent.greedy(st.actor, obs), agent.most_confident(obs))
+    assert not bool(jnp.any(agent.greedy(st.actor, obs) == 0))
+    flat = DSAC(DSACConfig(confidence_prior=0.0))
+    st0 = flat.init(jax.random.PRNGKey(0), jax.tree_util.tree_map(lambda x: x[0], obs))
+    np.testing.assert_allclose(flat.logits(st0.actor, obs), 0.0, atol=1e-7)
+
+
 @pytest.mark.slow
 def test_policy_learns_the_best_candidate_of_a_bandit():
+    """The policy finds the best grasp where the generator's confidence points at the worst one
+    (so the confidence prior's head start must be unlearned)."""
     from apeg_mjx.dsac.agent import DSAC, DSACConfig
     from apeg_mjx.dsac.networks import canonical_grasp_points
 
@@ -111,3 +135,20 @@ def test_policy_learns_the_best_candidate_of_a_bandit():
     mean_p = float(jnp.mean(p[jnp.arange(256), a]))
     assert hit > 0.6, (hit, mean_p)  # chance is 1/6
     assert mean_p > float(jnp.mean(p)) + 0.2
+
+
+def test_prior_free_parameters_act_as_the_network_without_prior():
+    """An actor file trained before the confidence prior (the shipped policy: prior weight 0)
+    gives the logits of the prior-free network with the same arrays: the prior adds one
+    parameter and renames nothing."""
+    from apeg_mjx.dsac.agent import DSAC
+    from apeg_mjx.dsac.networks import GraspNet, canonical_grasp_points
+    from apeg_mjx.protocol import DEFAULT_POLICY, load_policy
+
+    obs, _ = _bandit_batch(jax.random.PRNGKey(5), 1, 6, jnp.asarray(canonical_grasp_points()))
+    one = [obs[k][0] for k in ("cloud", "cloud_mask", "grasp_pts", "grasp_feat", "mask")]
+    shipped = load_policy(str(DEFAULT_POLICY), DSAC().actor_template())
+    assert float(shipped["params"]["confidence_prior"]) == 0.0
+    without = {"params": {k: v for k, v in shipped["params"].items() if k != "confidence_prior"}}
+    np.testing.assert_allclose(GraspNet(confidence_prior=3.0).apply(shipped, *one),
+                               GraspNet().apply(without, *one), rtol=1e-5, atol=1e-6)

@@ -28,12 +28,19 @@ class DSACConfig:
     learning_rate: float = field(3e-4, "Adam step size (actor, critics, temperature)")
     tau: float = field(0.005, "Polyak rate of the target critics")
     init_alpha: float = field(0.1, "initial temperature")
+    target_entropy_ratio: float = field(0.8, "the temperature's entropy target, as a share of "
+                                        "log K (K a state's real candidates)")
+    confidence_prior: float = field(10.0, "initial weight of the generator's confidence in the "
+                                    "actor's logits, over a learned residual that starts at "
+                                    "zero (0: no head start over a uniform policy)")
 
     def __post_init__(self):
         check_range("DSACConfig.gamma", self.gamma, 0.0, 1.0)
         check_range("DSACConfig.learning_rate", self.learning_rate, 1e-6, 1.0)
         check_range("DSACConfig.tau", self.tau, 0.0, 1.0)
         check_range("DSACConfig.init_alpha", self.init_alpha, 1e-4, 10.0)
+        check_range("DSACConfig.target_entropy_ratio", self.target_entropy_ratio, 0.0, 1.0)
+        check_range("DSACConfig.confidence_prior", self.confidence_prior, 0.0, 1000.0)
 
 
 @struct.dataclass
@@ -57,7 +64,8 @@ class DSAC:
 
     def __init__(self, cfg: DSACConfig = DSACConfig()):
         self.cfg = cfg
-        self.actor_net, self.critic_net = GraspNet(), TwinQ()
+        self.actor_net = GraspNet(confidence_prior=cfg.confidence_prior)
+        self.critic_net = TwinQ()
         self.opt = optax.adam(cfg.learning_rate)
 
     def logits(self, params, obs):
@@ -101,8 +109,8 @@ class DSAC:
         upd, actor_opt = self.opt.update(a_grad, st.actor_opt, st.actor)
         actor = optax.apply_updates(st.actor, upd)
         logits = self.logits(actor, obs)
-        t_loss, t_grad = jax.value_and_grad(losses.temperature_loss)(st.log_alpha, logits,
-                                                                     obs["mask"])
+        t_loss, t_grad = jax.value_and_grad(losses.temperature_loss)(
+            st.log_alpha, logits, obs["mask"], cfg.target_entropy_ratio)
         upd, alpha_opt = self.opt.update(t_grad, st.alpha_opt, st.log_alpha)
         log_alpha = optax.apply_updates(st.log_alpha, upd)
         target = optax.incremental_update(critic, st.target_critic, cfg.tau)

@@ -7,7 +7,8 @@ candidates (K may vary per state), and every sum over actions runs over real one
 - critic: sum_i mean_B (Q_i(s, a) - (r + gamma (1 - done) V(s')))^2
 - actor: mean_B sum_a pi(a|s) [alpha log pi(a|s) - min(Q1, Q2)(s, a)]
 - temperature: mean_B sum_a pi(a|s) [-log_alpha (log pi(a|s) + H_target)], gradient on log_alpha
-  (the usual parametrisation of alpha = exp(log_alpha)); H_target = -0.98 log(1 / K).
+  (the usual parametrisation of alpha = exp(log_alpha)); H_target = -c log(1 / K) (the paper's
+  c = 0.98; the agent's is ``DSACConfig.target_entropy_ratio``).
 """
 
 from __future__ import annotations
@@ -18,9 +19,9 @@ import jax.numpy as jnp
 TARGET_ENTROPY_SCALE = 0.98
 
 
-def target_entropy(num_actions) -> jax.Array:
-    """-0.98 log(1/K) = 0.98 log K: the paper's target entropy for K candidates."""
-    return -TARGET_ENTROPY_SCALE * jnp.log(1.0 / jnp.asarray(num_actions, jnp.float32))
+def target_entropy(num_actions, ratio=TARGET_ENTROPY_SCALE) -> jax.Array:
+    """-ratio log(1/K) = ratio log K nats for K candidates (the paper: ratio 0.98)."""
+    return -ratio * jnp.log(1.0 / jnp.asarray(num_actions, jnp.float32))
 
 
 def masked_log_softmax(logits, mask):
@@ -56,10 +57,10 @@ def actor_loss(logits, q1, q2, mask, alpha):
     return jnp.mean(jnp.sum(p * (alpha * logp - q), axis=-1))
 
 
-def temperature_loss(log_alpha, logits, mask):
+def temperature_loss(log_alpha, logits, mask, ratio=TARGET_ENTROPY_SCALE):
     """Loss on log_alpha; H_target from each state's own number of real candidates."""
     p, logp = _probs_and_logs(jax.lax.stop_gradient(logits), mask)
-    h_target = target_entropy(jnp.sum(mask, axis=-1))
+    h_target = target_entropy(jnp.sum(mask, axis=-1), ratio)
     return jnp.mean(jnp.sum(p * (-log_alpha * (logp + h_target[:, None])), axis=-1))
 
 

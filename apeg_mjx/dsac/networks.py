@@ -80,11 +80,18 @@ class DGCNN(nn.Module):
 
 class GraspNet(nn.Module):
     """Per-grasp outputs (K,) for one state: policy logits or Q values (masked tokens are
-    still computed; losses and sampling mask them)."""
+    still computed; losses and sampling mask them).
+
+    With ``confidence_prior`` (the actor's), the output is a learned residual over the
+    generator's confidence: ``head(token_k) + w * grasp_feat[k, -1]``, the last layer of the head
+    starting at zero and ``w`` a parameter (``params["confidence_prior"]``, starting at the given
+    value), so an untrained actor ranks candidates as the confidence pick does and training
+    moves it from there."""
 
     width: int = 128
     layers: int = 2
     heads: int = 4
+    confidence_prior: float | None = None
 
     @nn.compact
     def __call__(self, cloud, cloud_mask, grasp_pts, grasp_feat, mask):
@@ -102,7 +109,13 @@ class GraspNet(nn.Module):
             x = x + nn.MultiHeadDotProductAttention(num_heads=self.heads)(y, y, mask=attn_mask)
             y = nn.LayerNorm()(x)
             x = x + nn.Dense(self.width)(nn.relu(nn.Dense(2 * self.width)(y)))
-        return nn.Dense(1)(nn.relu(nn.Dense(self.width)(x)))[:, 0]
+        if self.confidence_prior is None:
+            return nn.Dense(1)(nn.relu(nn.Dense(self.width)(x)))[:, 0]
+        # the output layer is created before the hidden one, as above: the same names
+        out = nn.Dense(1, kernel_init=nn.initializers.zeros)
+        residual = out(nn.relu(nn.Dense(self.width)(x)))[:, 0]
+        w = self.param("confidence_prior", nn.initializers.constant(self.confidence_prior), ())
+        return residual + w * grasp_feat[:, -1]
 
 
 class TwinQ(nn.Module):
