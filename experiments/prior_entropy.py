@@ -32,7 +32,7 @@ def main():
 
     from apeg_mjx.dsac import losses
     from apeg_mjx.env import EnvConfig
-    from apeg_mjx.trainer import Trainer, TrainConfig
+    from apeg_mjx.trainer import TrainConfig, Trainer
 
     t = time.perf_counter()
     cfg = TrainConfig(num_envs=args.envs, objects=args.objects, clutter=args.clutter,
