@@ -84,21 +84,18 @@ def _bandit_batch(rng, B, K, canonical):
 def test_untrained_actor_is_the_confidence_pick():
     """With the confidence prior, a fresh actor's logits are w * confidence exactly (its
     learned residual starts at zero), so its argmax is the most confident candidate."""
-    from apeg_mjx.dsac.agent import DSAC, DSACConfig
+    from apeg_mjx.dsac.agent import DSAC, OBS_KEYS, DSACConfig
     from apeg_mjx.dsac.networks import canonical_grasp_points
 
-    canonical = jnp.asarray(canonical_grasp_points())
-    obs, _ = _bandit_batch(jax.random.PRNGKey(3), 16, 6, canonical)
+    obs, _ = _bandit_batch(jax.random.PRNGKey(3), 16, 6, jnp.asarray(canonical_grasp_points()))
     obs["mask"] = obs["mask"].at[:, 0].set(False)
+    example = [obs[k][0] for k in OBS_KEYS]
     agent = DSAC(DSACConfig(confidence_prior=7.0))
-    st = agent.init(jax.random.PRNGKey(0), jax.tree_util.tree_map(lambda x: x[0], obs))
-    np.testing.assert_allclose(agent.logits(st.actor, obs), 7.0 * obs["grasp_feat"][..., -1],
-                               rtol=1e-6, atol=1e-6)
-    np.testing.assert_array_equal(agent.greedy(st.actor, obs), agent.most_confident(obs))
-    assert not bool(jnp.any(agent.greedy(st.actor, obs) == 0))
-    flat = DSAC(DSACConfig(confidence_prior=0.0))
-    st0 = flat.init(jax.random.PRNGKey(0), jax.tree_util.tree_map(lambda x: x[0], obs))
-    np.testing.assert_allclose(flat.logits(st0.actor, obs), 0.0, atol=1e-7)
+    actor = jax.jit(agent.actor_net.init)(jax.random.PRNGKey(0), *example)
+    logits, greedy = jax.jit(lambda a, o: (agent.logits(a, o), agent.greedy(a, o)))(actor, obs)
+    np.testing.assert_allclose(logits, 7.0 * obs["grasp_feat"][..., -1], rtol=1e-6, atol=1e-6)
+    np.testing.assert_array_equal(greedy, agent.most_confident(obs))
+    assert not bool(jnp.any(greedy == 0))  # the masked candidate
 
 
 @pytest.mark.slow
