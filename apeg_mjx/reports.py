@@ -153,7 +153,8 @@ def learning_curve(path: pathlib.Path, rows: list[dict]) -> None:
     ax[2].plot(it, [r["alpha"] for r in rows], label="alpha")
     ax[2].set_xlabel("iteration")
     ax[2].legend(fontsize=7)
-    for k in ("entropy", "q_spread", "q_chosen", "replay_positive"):  # trainer's diagnostics
+    for k in ("entropy", "q_spread", "q_chosen", "replay_positive",
+              "confidence_agreement"):  # trainer's diagnostics
         ax[3].plot(it, [r.get(k, np.nan) for r in rows], label=k)
     ax[3].set_xlabel("iteration")
     ax[3].legend(fontsize=7)

@@ -130,7 +130,9 @@ def critic_diagnostics(agent, st, obs, mask, action, buf) -> tuple[dict, jax.Arr
     - ``q_spread``: the range (max - min) of that value over an env's valid candidates,
       averaged over envs with at least two;
     - ``replay_positive``: the share of the replay's filled rows with a positive reward (a
-      grasp that lifted an object).
+      grasp that lifted an object);
+    - ``confidence_agreement``: the share of envs (with a candidate) where the policy's argmax
+      is the most confident candidate: how far training has moved it from the prior.
     """
     q1, q2 = agent.q(st.critic, obs)
     q = jnp.minimum(q1, q2)
@@ -143,8 +145,10 @@ def critic_diagnostics(agent, st, obs, mask, action, buf) -> tuple[dict, jax.Arr
     def mean(x, where):
         return jnp.sum(jnp.where(where, x, 0.0)) / jnp.maximum(jnp.sum(where), 1)
 
+    agree = agent.greedy(st.actor, obs) == agent.most_confident(obs)
     return {"q_chosen": mean(chosen, has), "q_spread": mean(hi - lo, several),
-            "replay_positive": mean(buf.data["reward"] > 0, filled)}, chosen
+            "replay_positive": mean(buf.data["reward"] > 0, filled),
+            "confidence_agreement": mean(agree, has)}, chosen
 
 
 class Trainer:

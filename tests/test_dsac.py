@@ -46,6 +46,40 @@ def test_losses_match_numpy_reference():
                                np.mean(a), rtol=1e-5)
     np.testing.assert_allclose(losses.temperature_loss(jnp.log(alpha), j(logits), jm),
                                np.mean(t), rtol=1e-5)
+    # regularised toward a prior pi_0: each log pi(a) becomes log pi(a) - log(K pi_0(a))
+    prior = rng.normal(size=(B, K))
+    v_p, a_p = [], []
+    for b in range(B):
+        m = mask[b]
+        r = _np_log_softmax(prior[b], m) + np.log(m.sum())
+        lp_n, lp = _np_log_softmax(nlogits[b], m), _np_log_softmax(logits[b], m)
+        v_p.append(sum(np.exp(lp_n[k]) * (min(tq1[b, k], tq2[b, k]) - alpha * (lp_n[k] - r[k]))
+                       for k in range(K) if m[k]))
+        a_p.append(sum(np.exp(lp[k]) * (alpha * (lp[k] - r[k]) - min(q1[b, k], q2[b, k]))
+                       for k in range(K) if m[k]))
+    np.testing.assert_allclose(losses.soft_value(j(nlogits), j(tq1), j(tq2), jm, alpha, j(prior)),
+                               v_p, rtol=1e-5)
+    np.testing.assert_allclose(losses.actor_loss(j(logits), j(q1), j(q2), jm, alpha, j(prior)),
+                               np.mean(a_p), rtol=1e-5)
+
+
+def test_actor_optimum_is_the_prior_times_exp_q_over_alpha():
+    """The actor loss is stationary at pi ~ pi_0 exp(Q / alpha): with a critic that cannot tell
+    candidates apart (equal Q) that is the prior itself, not the uniform policy; without a prior
+    it is softmax(Q / alpha), the paper's."""
+    rng = np.random.default_rng(1)
+    B, K, alpha = 4, 6, 0.2
+    mask = jnp.asarray(rng.random((B, K)) < 0.8).at[:, :2].set(True)
+    q = jnp.asarray(rng.normal(size=(B, K)), jnp.float32)
+    prior = jnp.asarray(3.0 * rng.random((B, K)), jnp.float32)
+    for prior_logits, flat_q in ((prior, False), (prior, True), (None, False)):
+        qq = jnp.zeros_like(q) if flat_q else q
+        best = (0.0 if prior_logits is None else prior_logits) + qq / alpha
+        grad = jax.grad(losses.actor_loss)(best, qq, qq, mask, alpha, prior_logits)
+        np.testing.assert_allclose(jnp.where(mask, grad, 0.0), 0.0, atol=1e-6)
+        off = jax.grad(losses.actor_loss)(jnp.zeros_like(q) + 0.5 * qq, qq, qq, mask, alpha,
+                                          prior_logits)
+        assert float(jnp.max(jnp.abs(jnp.where(mask, off, 0.0)))) > 1e-3  # not stationary
 
 
 def test_masked_action_gets_no_probability():

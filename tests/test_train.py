@@ -45,7 +45,9 @@ def test_short_run_trains_and_writes_its_files(straight):
     for r in rows:
         assert all(np.isfinite(v) for v in r.values())
         assert 0 <= r["grasp_successes"] <= r["grasps"] <= 2
-        assert r["q_spread"] >= 0
+        assert r["q_spread"] >= 0 and 0 <= r["confidence_agreement"] <= 1
+    # before any update the actor is its prior: its argmax is the confidence pick in every env
+    assert rows[0]["confidence_agreement"] == 1.0
     # the replay's share of lifting grasps, as counted from the buffer itself
     rewards = np.asarray(carry.buffer.data["reward"])[:int(carry.buffer.size)]
     assert rows[-1]["replay_positive"] == pytest.approx(np.mean(rewards > 0))

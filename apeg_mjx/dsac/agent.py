@@ -30,9 +30,9 @@ class DSACConfig:
     init_alpha: float = field(0.1, "initial temperature")
     target_entropy_ratio: float = field(0.8, "the temperature's entropy target, as a share of "
                                         "log K (K a state's real candidates)")
-    confidence_prior: float = field(10.0, "initial weight of the generator's confidence in the "
-                                    "actor's logits, over a learned residual that starts at "
-                                    "zero (0: no head start over a uniform policy)")
+    confidence_prior: float = field(10.0, "the prior policy softmax(w x confidence) that SAC "
+                                    "regularises toward, and the actor's starting point "
+                                    "(0: uniform, the paper's entropy bonus)")
 
     def __post_init__(self):
         check_range("DSACConfig.gamma", self.gamma, 0.0, 1.0)
@@ -68,6 +68,10 @@ class DSAC:
         self.critic_net = TwinQ()
         self.opt = optax.adam(cfg.learning_rate)
 
+    def prior_logits(self, obs):
+        """The prior policy's logits (B, K): ``confidence_prior`` x the generator's confidence."""
+        return self.cfg.confidence_prior * obs["grasp_feat"][..., -1]
+
     def logits(self, params, obs):
         return jax.vmap(lambda *x: self.actor_net.apply(params, *x))(*_inputs(obs))
 
@@ -90,7 +94,8 @@ class DSAC:
         obs, nxt = batch["obs"], batch["next_obs"]
         next_logits = self.logits(st.actor, nxt)
         tq1, tq2 = self.q(st.target_critic, nxt)
-        v_next = losses.soft_value(next_logits, tq1, tq2, nxt["mask"], alpha)
+        v_next = losses.soft_value(next_logits, tq1, tq2, nxt["mask"], alpha,
+                                   self.prior_logits(nxt))
 
         def critic_fn(p):
             q1, q2 = self.q(p, obs)
@@ -103,7 +108,8 @@ class DSAC:
         q1, q2 = self.q(critic, obs)
 
         def actor_fn(p):
-            return losses.actor_loss(self.logits(p, obs), q1, q2, obs["mask"], alpha)
+            return losses.actor_loss(self.logits(p, obs), q1, q2, obs["mask"], alpha,
+                                     self.prior_logits(obs))
 
         a_loss, a_grad = jax.value_and_grad(actor_fn)(st.actor)
         upd, actor_opt = self.opt.update(a_grad, st.actor_opt, st.actor)

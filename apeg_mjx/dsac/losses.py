@@ -1,11 +1,18 @@
-"""Discrete SAC (Christodoulou 2019) over K grasp candidates, every expectation an exact sum.
+"""Discrete SAC (Christodoulou 2019) over K grasp candidates, every expectation an exact sum,
+regularised toward a prior policy.
 
 Shapes: a batch of B states, K candidate grasps each; ``mask`` (B, K) is True for real
 candidates (K may vary per state), and every sum over actions runs over real ones only.
 
-- V(s') = sum_a pi(a|s') [min(Q1', Q2')(s', a) - alpha log pi(a|s')]   (target critics)
+The regulariser of each action is ``log pi(a|s) - r(s, a)`` with ``r = log(K pi_0(a|s))``, the
+prior policy pi_0's log-probability relative to uniform (``prior_logits`` give pi_0; none =
+uniform, r = 0: the paper's entropy bonus exactly). Its optimal policy is
+pi ~ pi_0 exp(Q / alpha): where the critic cannot tell candidates apart, the prior's ranking
+stands; where it can, its values decide.
+
+- V(s') = sum_a pi(a|s') [min(Q1', Q2')(s', a) - alpha (log pi(a|s') - r(s', a))]   (target critics)
 - critic: sum_i mean_B (Q_i(s, a) - (r + gamma (1 - done) V(s')))^2
-- actor: mean_B sum_a pi(a|s) [alpha log pi(a|s) - min(Q1, Q2)(s, a)]
+- actor: mean_B sum_a pi(a|s) [alpha (log pi(a|s) - r(s, a)) - min(Q1, Q2)(s, a)]
 - temperature: mean_B sum_a pi(a|s) [-log_alpha (log pi(a|s) + H_target)], gradient on log_alpha
   (the usual parametrisation of alpha = exp(log_alpha)); H_target = -c log(1 / K) (the paper's
   c = 0.98; the agent's is ``DSACConfig.target_entropy_ratio``).
@@ -36,11 +43,21 @@ def _probs_and_logs(logits, mask):
     return p, jnp.where(mask, logp, 0.0)  # 0 * log 0 terms are 0, never NaN
 
 
-def soft_value(target_logits, q1_target, q2_target, mask, alpha):
+def prior_relative(prior_logits, mask):
+    """r = log(K pi_0) (B, K) over the real candidates, 0 on masked ones; 0 everywhere for
+    ``prior_logits=None`` (a uniform prior)."""
+    if prior_logits is None:
+        return jnp.zeros(mask.shape, jnp.float32)
+    logp0 = masked_log_softmax(prior_logits, mask)
+    k = jnp.sum(mask, axis=-1, keepdims=True).astype(jnp.float32)
+    return jnp.where(mask, logp0 + jnp.log(jnp.maximum(k, 1.0)), 0.0)
+
+
+def soft_value(target_logits, q1_target, q2_target, mask, alpha, prior_logits=None):
     """V(s') (B,) from the policy and the target critics at the next states."""
     p, logp = _probs_and_logs(target_logits, mask)
     q = jnp.where(mask, jnp.minimum(q1_target, q2_target), 0.0)
-    return jnp.sum(p * (q - alpha * logp), axis=-1)
+    return jnp.sum(p * (q - alpha * (logp - prior_relative(prior_logits, mask))), axis=-1)
 
 
 def critic_loss(q1, q2, action, reward, done, next_value, gamma):
@@ -51,10 +68,11 @@ def critic_loss(q1, q2, action, reward, done, next_value, gamma):
     return jnp.mean((q1a - y) ** 2) + jnp.mean((q2a - y) ** 2)
 
 
-def actor_loss(logits, q1, q2, mask, alpha):
+def actor_loss(logits, q1, q2, mask, alpha, prior_logits=None):
     p, logp = _probs_and_logs(logits, mask)
     q = jax.lax.stop_gradient(jnp.where(mask, jnp.minimum(q1, q2), 0.0))
-    return jnp.mean(jnp.sum(p * (alpha * logp - q), axis=-1))
+    r = prior_relative(prior_logits, mask)
+    return jnp.mean(jnp.sum(p * (alpha * (logp - r) - q), axis=-1))
 
 
 def temperature_loss(log_alpha, logits, mask, ratio=TARGET_ENTROPY_SCALE):
