@@ -2,8 +2,9 @@
 
 Observations are dicts of batched arrays with the keys of ``networks.GraspNet``'s inputs:
 ``cloud`` (B, N, 3), ``cloud_mask`` (B, N), ``grasp_pts`` (B, K, P, 3), ``grasp_feat``
-(B, K, F), ``mask`` (B, K). ``grasp_feat[..., -1]`` is the generator's confidence score, used by
-the epsilon-greedy warm-up.
+(B, K, F), ``mask`` (B, K). ``grasp_feat[..., -1]`` is the generator's confidence score: the
+epsilon-greedy warm-up picks its maximum, and the prior policy that SAC is regularised toward is
+its softmax (``DSACConfig.confidence_prior``).
 """
 
 from __future__ import annotations
