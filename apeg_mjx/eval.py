@@ -184,7 +184,7 @@ def _write_tables(out: pathlib.Path, cfg: EvalConfig, rows, summary, timing_all,
     timing = {k: v for lv in levels_run for k, v in timing_all.get(lv, {}).items()}
     atomic_write_text(out / "table1.md", table1_md(summary, levels_run, timing,
                                                    _policy_note(cfg, actor_params)))
-    atomic_write_text(out / "table2.md", table2_md(summary, levels_run))
+    atomic_write_text(out / "table2.md", table2_md(summary, levels_run, rows))
     figures(out, rows)
 
 

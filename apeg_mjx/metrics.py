@@ -73,6 +73,45 @@ def summarize(rows) -> dict:
     return out
 
 
+def paired_difference(rows, method: str, baseline: str, level: str, samples: int = 2000,
+                      confidence: float = 0.95, seed: int = 0) -> dict:
+    """``method`` minus ``baseline`` at ``level`` on the episodes both ran: TSR and GSR as
+    (difference, low, high), the interval a paired percentile bootstrap over those episodes
+    (``samples`` resamples, two-sided ``confidence``), and ``pairs``.
+
+    Episodes pair by (round, case): the same arrangement, so the case-to-case spread, which
+    dwarfs the methods' difference, cancels. TSR is the mean target success, GSR the pooled
+    successes / grasps of the paired episodes. A difference is resolved where its interval
+    excludes 0. Raises ``ValueError`` where the two methods share no episode."""
+    def by_pair(m):
+        return {(int(r["round"]), int(r["case"])): r for r in rows
+                if r["level"] == level and r["method"] == m}
+
+    a, b = by_pair(method), by_pair(baseline)
+    keys = sorted(set(a) & set(b))
+    if not keys:
+        raise ValueError(f"paired_difference: {method!r} and {baseline!r} share no (round, case) "
+                         f"episode at level {level!r}")
+    cols = {f: np.array([[float(a[k][f]), float(b[k][f])] for k in keys])
+            for f in ("target_success", "grasp_successes", "grasps")}
+    idx = np.random.default_rng(seed).integers(0, len(keys), (samples, len(keys)))
+
+    def tsr(sel):
+        return np.mean(cols["target_success"][sel, 0] - cols["target_success"][sel, 1], -1)
+
+    def gsr(sel):
+        s, g = cols["grasp_successes"][sel].sum(-2), cols["grasps"][sel].sum(-2)
+        r = s / np.maximum(g, 1)
+        return r[..., 0] - r[..., 1]
+
+    tail = 50 * (1 - confidence)
+    out = {"pairs": len(keys)}
+    for name, fn in (("TSR", tsr), ("GSR", gsr)):
+        low, high = np.percentile(fn(idx), [tail, 100 - tail])
+        out[name] = (float(fn(np.arange(len(keys)))), float(low), float(high))
+    return out
+
+
 def value_auc(values, outcomes) -> float:
     """How well ``values`` (a critic's, one per grasp) rank the executed grasps' ``outcomes``:
     the probability that a successful grasp got a higher value than a failed or infeasible one
@@ -106,11 +145,12 @@ def read_episodes(path: pathlib.Path) -> list[dict]:
     return rows
 
 
-def write_episodes(path: pathlib.Path, rows) -> None:
-    """``rows`` as ``episodes.csv`` (``EPISODE_FIELDS`` columns), atomically."""
+def write_episodes(path: pathlib.Path, rows, fields=EPISODE_FIELDS) -> None:
+    """``rows`` as ``episodes.csv`` (``fields`` columns: eval's ``EPISODE_FIELDS`` unless
+    given), atomically."""
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=EPISODE_FIELDS)
+    w = csv.DictWriter(buf, fieldnames=fields)
     w.writeheader()
     for r in rows:
-        w.writerow({k: r[k] for k in EPISODE_FIELDS})
+        w.writerow({k: r[k] for k in fields})
     atomic_write_text(path, buf.getvalue())

@@ -9,6 +9,7 @@ import numpy as np
 
 from apeg_mjx.io_utils import atomic_write_bytes
 from apeg_mjx.methods import METHODS
+from apeg_mjx.metrics import paired_difference
 
 TABLE1 = ("apeg", "breyer_nbv", "random_nbv", "fixed_view", "scan6")
 TABLE2 = (("none", "fixed_view"), ("OVO", "breyer_nbv"), ("OVO + SVO", "joint_confidence"),
@@ -18,6 +19,11 @@ TABLE2 = (("none", "fixed_view"), ("OVO", "breyer_nbv"), ("OVO + SVO", "joint_co
 def fmt_mean_std(ms) -> str:
     """``(mean, std)`` as ``0.123 ± 0.045``."""
     return f"{ms[0]:.3f} ± {ms[1]:.3f}"
+
+
+def fmt_difference(d) -> str:
+    """``(difference, low, high)`` as ``+0.062 [-0.010, +0.135]``."""
+    return f"{d[0]:+.3f} [{d[1]:+.3f}, {d[2]:+.3f}]"
 
 
 def table1_md(summary, levels, timing, policy_note: str = "") -> str:
@@ -39,7 +45,10 @@ def table1_md(summary, levels, timing, policy_note: str = "") -> str:
     return "\n".join(lines)
 
 
-def table2_md(summary, levels) -> str:
+def table2_md(summary, levels, rows=()) -> str:
+    """Table II from eval's summary; with the episode ``rows``, also what the RL policy adds:
+    apeg minus joint_confidence (the same loop, the confidence pick instead of the policy),
+    paired by (round, case), with its 95 % interval (``metrics.paired_difference``)."""
     lines = ["# Table II: ablations (TSR / AGM)", "", "| modules | method | " +
              " | ".join(f"{lv} TSR | {lv} AGM" for lv in levels) + " |",
              "|---|---|" + "---|---|" * len(levels)]
@@ -49,6 +58,15 @@ def table2_md(summary, levels) -> str:
             s = summary.get((lv, m))
             cells += [fmt_mean_std(s["TSR"]), fmt_mean_std(s["AGM"])] if s else ["-", "-"]
         lines.append(f"| {label} | {m} | " + " | ".join(cells) + " |")
+    lines += ["", "Mean ± std over rounds."]
+    added = [(lv, paired_difference(rows, "apeg", "joint_confidence", lv)) for lv in levels
+             if all((lv, m) in summary for m in ("apeg", "joint_confidence"))] if rows else []
+    if added:
+        lines += ["", "What G-RL adds (apeg - joint_confidence, paired by round and case; "
+                  "difference [95 % interval]):", "",
+                  "| level | TSR | GSR | paired episodes |", "|---|---|---|---|"]
+        lines += [f"| {lv} | {fmt_difference(d['TSR'])} | {fmt_difference(d['GSR'])} | "
+                  f"{d['pairs']} |" for lv, d in added]
     return "\n".join(lines) + "\n"
 
 

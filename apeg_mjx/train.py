@@ -11,8 +11,10 @@ has that horizon).
 Written to ``--out``: ``config.json``, ``metrics.jsonl`` (one line per iteration),
 ``learning_curve.png``, ``checkpoint.msgpack`` (the whole training state: agent, optimiser,
 replay buffer, envs, RNG; written atomically every ``checkpoint_every`` iterations and at the
-end) and ``policy.msgpack`` (actor parameters, for ``eval``). ``--resume`` continues from the
-checkpoint to the same result as an uninterrupted run with the same flags.
+end) and ``policy.msgpack`` (actor parameters, for ``eval``); with ``--eval-rounds``,
+``summary.json`` (the held-out comparison, and the policy's paired difference to the
+confidence pick with its 95 % interval) and ``heldout_episodes.csv``. ``--resume`` continues
+from the checkpoint to the same result as an uninterrupted run with the same flags.
 """
 
 from __future__ import annotations
@@ -39,12 +41,16 @@ from apeg_mjx.io_utils import (
     enable_jax_cache,
 )
 from apeg_mjx.loop import LoopConfig
-from apeg_mjx.reports import fmt_mean_std, learning_curve
+from apeg_mjx.metrics import paired_difference, write_episodes
+from apeg_mjx.reports import fmt_difference, fmt_mean_std, learning_curve
 from apeg_mjx.sharding import DistConfig, agreed, initialize, is_main_process, make_mesh, to_host
 from apeg_mjx.trainer import TRAIN, Carry, TrainConfig, Trainer
 
 CHECKPOINT, POLICY, METRICS, CURVE = ("checkpoint.msgpack", "policy.msgpack", "metrics.jsonl",
                                       "learning_curve.png")
+HELDOUT_EPISODES = "heldout_episodes.csv"
+HELDOUT_FIELDS = ("level", "round", "case", "method", "target_success", "attempts", "grasps",
+                  "grasp_successes", "infeasible", "no_grasp")
 
 
 # --- files -----------------------------------------------------------------------------------
@@ -206,8 +212,13 @@ def run(cfg: TrainConfig, dsac: DSACConfig = DSACConfig(), loop_cfg: LoopConfig 
                "first_iteration_s": rows[0]["seconds"] if rows else None}
     if cfg.eval_rounds:
         t = time.perf_counter()
-        summary["heldout"] = trainer.compare_heldout(carry, cfg.eval_rounds)
+        summary["heldout"], heldout_rows = trainer.compare_heldout(carry, cfg.eval_rounds)
         summary["heldout_seconds"] = time.perf_counter() - t
+        summary["heldout_difference"] = {
+            f"{m} - confidence": paired_difference(heldout_rows, m, "confidence", "heldout")
+            for m in ("policy", "policy_sample")}
+        if is_main_process():
+            write_episodes(out / HELDOUT_EPISODES, heldout_rows, HELDOUT_FIELDS)
     if is_main_process():
         atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     return carry, rows, summary
@@ -262,6 +273,9 @@ def main(argv=None) -> int:
         print(f"held-out {name:>13}: TSR {fmt_mean_std(r['TSR'])}  GSR {fmt_mean_std(r['GSR'])}  "
               f"AGM {fmt_mean_std(r['AGM'])} ({r['episodes']} episodes, {r['grasps']} grasps; "
               f"critic AUC {r['critic_auc']:.2f})")
+    for name, d in summary.get("heldout_difference", {}).items():
+        print(f"held-out {name}: TSR {fmt_difference(d['TSR'])}  GSR {fmt_difference(d['GSR'])} "
+              f"(95 % interval, {d['pairs']} paired episodes)")
     return 0
 
 

@@ -347,16 +347,20 @@ class Trainer:
         it = c.iteration + training.astype(jnp.int32)
         return Carry(env, prop, agent, buf, rng, it), metrics, per_env
 
-    def compare_heldout(self, carry: Carry, rounds: int, seed: int = 12345) -> dict:
+    def compare_heldout(self, carry: Carry, rounds: int, seed: int = 12345
+                        ) -> tuple[dict, list[dict]]:
         """The trained policy (its argmax, and a draw from it) vs the most confident candidate
         (no RL) on the same held-out episodes: the first episode of every env, ``rounds`` times.
 
         Returns per method (``HELDOUT_METHODS``: also a uniform draw, ``random``) eval's
         summary (``metrics.summarize``: TSR, AGM, GSR as (mean, std) over rounds, episodes,
         grasps) of those episodes, and ``critic_auc``: how well the critic's value of each
-        chosen candidate ranked its outcome (``metrics.value_auc``, over all cycles run).
+        chosen candidate ranked its outcome (``metrics.value_auc``, over all cycles run);
+        and the episode rows (``episode_metrics``' with level "heldout", method, round and
+        ``case`` = the env: the same (round, case) is the same start for every method, which
+        ``metrics.paired_difference`` pairs).
         """
-        out = {}
+        out, all_rows = {}, []
         A, B = self.cfg.max_attempts, self.cfg.num_envs
         for name, mode in HELDOUT_METHODS.items():
             rows, values, outcomes = [], [], []
@@ -375,11 +379,12 @@ class Trainer:
                     outcomes += pe["outcome"].tolist()
                 # An env's first episode ends at its target or at the attempt limit, as
                 # episode_metrics counts it; later cycles belong to its next episode.
-                rows += [{"level": "heldout", "method": name, "round": r,
+                rows += [{"level": "heldout", "method": name, "round": r, "case": e,
                           **episode_metrics(outcome[:, e], target[:, e], np.zeros(A), 0.0, A)}
                          for e in range(B)]
             out[name] = {**summarize(rows)[("heldout", name)],
                          "critic_auc": value_auc(values, outcomes)}
-        return out
+            all_rows += rows
+        return out, all_rows
 
 

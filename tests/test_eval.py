@@ -3,6 +3,7 @@ rerun recording read back with rerun's reader, resume skipping finished episodes
 
 import csv
 
+import numpy as np
 import pytest
 
 from apeg_mjx.env import FAILURE, INFEASIBLE, NO_GRASP, SUCCESS
@@ -47,6 +48,42 @@ def test_summary_means_and_stds_over_rounds():
     assert s["AGM"] == pytest.approx((2.5, 0.5))
     assert s["GSR"] == pytest.approx(((1 / 6 + 1) / 2, (1 - 1 / 6) / 2))
     assert s["episodes"] == 4
+
+
+def test_paired_difference_of_a_hand_made_log_and_against_the_normal_interval():
+    from apeg_mjx.metrics import paired_difference
+
+    def row(m, case, ok, succ, grasps, level="moderate", rnd=0):
+        return {"level": level, "method": m, "round": rnd, "case": case,
+                "target_success": ok, "grasp_successes": succ, "grasps": grasps}
+
+    rows = [row("a", 0, 1, 1, 1), row("a", 1, 1, 1, 2), row("a", 2, 1, 1, 1), row("a", 3, 0, 0, 2),
+            row("b", 0, 0, 0, 2), row("b", 1, 1, 1, 1), row("b", 2, 1, 1, 1), row("b", 3, 0, 0, 1),
+            row("a", 9, 0, 0, 5), row("b", 0, 1, 1, 1, level="severe")]  # unpaired: left out
+    d = paired_difference(rows, "a", "b", "moderate")
+    assert d["pairs"] == 4
+    assert d["TSR"][0] == pytest.approx(0.25)  # 3/4 - 2/4
+    assert d["GSR"][0] == pytest.approx(3 / 6 - 2 / 5)  # pooled over the paired episodes
+    for lo_hi in (d["TSR"][1:], d["GSR"][1:]):
+        assert -1 <= lo_hi[0] <= lo_hi[1] <= 1
+    assert d["TSR"][1] <= 0.25 <= d["TSR"][2]
+    # the same difference in every pair: no spread, the interval is the point
+    same = [row("a", c, 1, 1, 1) for c in range(5)] + [row("b", c, 0, 0, 1) for c in range(5)]
+    assert paired_difference(same, "a", "b", "moderate")["TSR"] == (1.0, 1.0, 1.0)
+    with pytest.raises(ValueError, match="'a' and 'c' share no"):
+        paired_difference(rows, "a", "c", "moderate")
+    # many pairs: the bootstrap interval of TSR is the normal one, mean +- 1.96 sd / sqrt(n)
+    rng = np.random.default_rng(3)
+    n = 600
+    ok_a, ok_b = rng.random(n) < 0.8, rng.random(n) < 0.7
+    big = [row("a", c, int(ok_a[c]), 0, 1) for c in range(n)] + [
+        row("b", c, int(ok_b[c]), 0, 1) for c in range(n)]
+    d = paired_difference(big, "a", "b", "moderate", samples=4000)
+    diff = ok_a.astype(float) - ok_b
+    half = 1.96 * diff.std() / np.sqrt(n)
+    assert d["TSR"][0] == pytest.approx(diff.mean())
+    assert d["TSR"][1] == pytest.approx(diff.mean() - half, abs=0.01)
+    assert d["TSR"][2] == pytest.approx(diff.mean() + half, abs=0.01)
 
 
 QUICK_TIMEOUT_S = 2400  # measured on the 2-core CPU: 19 min 18 s cold with another job beside it
@@ -110,7 +147,10 @@ def test_every_method_runs_a_short_episode(quick_run):
                  "timing.json"):
         assert (out / name).stat().st_size > 0
     assert "| apeg | moderate |" in (out / "table1.md").read_text()
-    assert "OVO + SVO + G-RL" in (out / "table2.md").read_text()
+    table2 = (out / "table2.md").read_text()
+    assert "OVO + SVO + G-RL" in table2
+    # what the policy adds, paired over the 2 cases both ran
+    assert "What G-RL adds" in table2 and table2.rstrip().endswith("| 2 |")
     assert all(("moderate", m) in summary for m in METHODS)
 
 

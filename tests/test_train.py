@@ -1,6 +1,7 @@
 """The closed-loop training command: a short CPU run with 2 envs trains, checkpoints and resumes
 to identical parameters; bad resumes fail clearly."""
 
+import csv
 import json
 
 import jax
@@ -53,6 +54,17 @@ def test_short_run_trains_and_writes_its_files(straight):
     assert rows[-1]["replay_positive"] == pytest.approx(np.mean(rewards > 0))
     for h in summary["heldout"].values():
         assert np.isnan(h["critic_auc"]) or 0 <= h["critic_auc"] <= 1
+    # the held-out episodes on file, and the policy's difference to the confidence pick,
+    # paired over them
+    from apeg_mjx.metrics import paired_difference
+
+    with (out / "heldout_episodes.csv").open() as f:
+        episodes = list(csv.DictReader(f))
+    assert len(episodes) == 4 * 2  # 4 methods x 2 envs x 1 round
+    for name in ("policy", "policy_sample"):
+        d = summary["heldout_difference"][f"{name} - confidence"]
+        assert d == paired_difference(episodes, name, "confidence", "heldout")
+        assert d["pairs"] == 2 and d["TSR"][1] <= d["TSR"][0] <= d["TSR"][2]
 
 
 def test_training_draws_eval_depth_noise_by_default(straight):
