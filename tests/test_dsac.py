@@ -169,9 +169,9 @@ def test_policy_learns_the_best_candidate_of_a_bandit():
 
 
 def test_prior_free_parameters_act_as_the_network_without_prior():
-    """An actor file trained before the confidence prior (the shipped policy: prior weight 0)
-    gives the logits of the prior-free network with the same arrays: the prior adds one
-    parameter and renames nothing."""
+    """An actor file trained before the confidence prior (prior weight 0 added to it, as to the
+    policy shipped before) gives the logits of the prior-free network with the same arrays:
+    the prior adds one parameter and renames nothing."""
     from apeg_mjx.dsac.agent import DSAC
     from apeg_mjx.dsac.networks import GraspNet, canonical_grasp_points
     from apeg_mjx.protocol import DEFAULT_POLICY, load_policy
@@ -179,7 +179,7 @@ def test_prior_free_parameters_act_as_the_network_without_prior():
     obs, _ = _bandit_batch(jax.random.PRNGKey(5), 1, 6, jnp.asarray(canonical_grasp_points()))
     one = [obs[k][0] for k in ("cloud", "cloud_mask", "grasp_pts", "grasp_feat", "mask")]
     shipped = load_policy(str(DEFAULT_POLICY), DSAC().actor_template())
-    assert float(shipped["params"]["confidence_prior"]) == 0.0
     without = {"params": {k: v for k, v in shipped["params"].items() if k != "confidence_prior"}}
-    np.testing.assert_allclose(GraspNet(confidence_prior=3.0).apply(shipped, *one),
+    old_file = {"params": {**without["params"], "confidence_prior": jnp.float32(0.0)}}
+    np.testing.assert_allclose(GraspNet(confidence_prior=3.0).apply(old_file, *one),
                                GraspNet().apply(without, *one), rtol=1e-5, atol=1e-6)
