@@ -128,16 +128,17 @@ def value_auc(values, outcomes) -> float:
     return float(mannwhitneyu(win, lose).statistic / (len(win) * len(lose)))
 
 
-def read_episodes(path: pathlib.Path) -> list[dict]:
-    """The episode rows of an ``episodes.csv`` (none if the file does not exist); a file of
-    other columns or with a bad row is a ``ValueError`` naming it."""
+def read_episodes(path: pathlib.Path, fields=EPISODE_FIELDS) -> list[dict]:
+    """The episode rows of an ``episodes.csv`` (``fields`` columns: eval's ``EPISODE_FIELDS``
+    unless given; none if the file does not exist); a file of other columns or with a bad row
+    is a ``ValueError`` naming it."""
     if not path.exists():
         return []
     with path.open(newline="") as f:
         reader = csv.DictReader(f)
-        if tuple(reader.fieldnames or ()) != EPISODE_FIELDS:
+        if tuple(reader.fieldnames or ()) != tuple(fields):
             raise ValueError(f"{path} is not an episodes file of this version (columns "
-                             f"{reader.fieldnames}, expected {list(EPISODE_FIELDS)})")
+                             f"{reader.fieldnames}, expected {list(fields)})")
         rows = list(reader)
     for n, r in enumerate(rows, 2):
         if None in r or any(r[k] in (None, "") for k in ("level", "round", "method")):

@@ -59,8 +59,12 @@ def table2_md(summary, levels, rows=()) -> str:
             cells += [fmt_mean_std(s["TSR"]), fmt_mean_std(s["AGM"])] if s else ["-", "-"]
         lines.append(f"| {label} | {m} | " + " | ".join(cells) + " |")
     lines += ["", "Mean ± std over rounds."]
-    added = [(lv, paired_difference(rows, "apeg", "joint_confidence", lv)) for lv in levels
-             if all((lv, m) in summary for m in ("apeg", "joint_confidence"))] if rows else []
+    added = []
+    for lv in levels if rows else ():
+        try:
+            added.append((lv, paired_difference(rows, "apeg", "joint_confidence", lv)))
+        except ValueError:  # not both methods on one case yet (a level part-way through)
+            pass
     if added:
         lines += ["", "What G-RL adds (apeg - joint_confidence, paired by round and case; "
                   "difference [95 % interval]):", "",

@@ -84,6 +84,16 @@ def test_paired_difference_of_a_hand_made_log_and_against_the_normal_interval():
     assert d["TSR"][0] == pytest.approx(diff.mean())
     assert d["TSR"][1] == pytest.approx(diff.mean() - half, abs=0.01)
     assert d["TSR"][2] == pytest.approx(diff.mean() + half, abs=0.01)
+    # Table II of a level part-way through (the two methods on no common case yet) leaves the
+    # difference out instead of failing; once they share one, it is there
+    from apeg_mjx.reports import table2_md
+
+    part = [{**row(m, c, 1, 1, 1), "attempts": 1, "act_s": 1.0}
+            for m, c in (("apeg", 0), ("joint_confidence", 1))]
+    assert "What G-RL adds" not in table2_md(summarize(part), ["moderate"], part)
+    part[1]["case"] = 0
+    assert "| moderate | +0.000 [+0.000, +0.000] |" in table2_md(summarize(part), ["moderate"],
+                                                                 part)
 
 
 QUICK_TIMEOUT_S = 2400  # measured on the 2-core CPU: 19 min 18 s cold with another job beside it

@@ -1,7 +1,6 @@
 """The closed-loop training command: a short CPU run with 2 envs trains, checkpoints and resumes
 to identical parameters; bad resumes fail clearly."""
 
-import csv
 import json
 
 import jax
@@ -56,10 +55,10 @@ def test_short_run_trains_and_writes_its_files(straight):
         assert np.isnan(h["critic_auc"]) or 0 <= h["critic_auc"] <= 1
     # the held-out episodes on file, and the policy's difference to the confidence pick,
     # paired over them
-    from apeg_mjx.metrics import paired_difference
+    from apeg_mjx.metrics import paired_difference, read_episodes
+    from apeg_mjx.train import HELDOUT_EPISODES, HELDOUT_FIELDS
 
-    with (out / "heldout_episodes.csv").open() as f:
-        episodes = list(csv.DictReader(f))
+    episodes = read_episodes(out / HELDOUT_EPISODES, HELDOUT_FIELDS)
     assert len(episodes) == 4 * 2  # 4 methods x 2 envs x 1 round
     for name in ("policy", "policy_sample"):
         d = summary["heldout_difference"][f"{name} - confidence"]
