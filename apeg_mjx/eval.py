@@ -41,7 +41,7 @@ from apeg_mjx.io_utils import (
 )
 from apeg_mjx.metrics import read_episodes, summarize, write_episodes
 from apeg_mjx.protocol import EvalConfig, LevelRunner, load_policy, run_level
-from apeg_mjx.reports import figures, fmt_mean_std, table1_md, table2_md
+from apeg_mjx.reports import console, figures, fmt_mean_std, table1_md, table2_md
 from apeg_mjx.sharding import DistConfig, agreed, initialize, is_main_process, make_mesh
 
 
@@ -83,7 +83,8 @@ def run(cfg: EvalConfig, progress: bool = True, actor_params=None,
     deadline = time.perf_counter() + cfg.time_limit if cfg.time_limit > 0 else None
     ran, stopped = False, ""
     with Progress(TextColumn("[bold]eval {task.fields[level]}"), BarColumn(), MofNCompleteColumn(),
-                  TimeElapsedColumn(), disable=not progress) as bar:
+                  TimeElapsedColumn(), disable=not progress,
+                  console=console()) as bar:
         for i, level in enumerate(cfg.levels):
             done = {int(r["round"]) for r in rows if r["level"] == level}
             if len(done) >= cfg.num_rounds:

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import io
+import os
 import pathlib
+import sys
 
 import numpy as np
 
@@ -14,6 +16,16 @@ from apeg_mjx.metrics import paired_difference
 TABLE1 = ("apeg", "breyer_nbv", "random_nbv", "fixed_view", "scan6")
 TABLE2 = (("none", "fixed_view"), ("OVO", "breyer_nbv"), ("OVO + SVO", "joint_confidence"),
           ("OVO + SVO + G-RL", "apeg"))
+
+
+def console(width: int = 160):
+    """The rich Console commands print through: the terminal's width on a terminal; else
+    ``$COLUMNS`` or ``width`` columns, so a log file's long lines are not wrapped at 80."""
+    from rich.console import Console
+
+    if sys.stdout.isatty() and "COLUMNS" not in os.environ:
+        return Console()
+    return Console(width=int(os.environ.get("COLUMNS", width)))
 
 
 def fmt_mean_std(ms) -> str:

@@ -42,7 +42,7 @@ from apeg_mjx.io_utils import (
 )
 from apeg_mjx.loop import LoopConfig
 from apeg_mjx.metrics import paired_difference, write_episodes
-from apeg_mjx.reports import fmt_difference, fmt_mean_std, learning_curve
+from apeg_mjx.reports import console, fmt_difference, fmt_mean_std, learning_curve
 from apeg_mjx.sharding import DistConfig, agreed, initialize, is_main_process, make_mesh, to_host
 from apeg_mjx.trainer import TRAIN, Carry, TrainConfig, Trainer
 
@@ -175,7 +175,8 @@ def run(cfg: TrainConfig, dsac: DSACConfig = DSACConfig(), loop_cfg: LoopConfig 
     setup_s = time.perf_counter() - t0
     with Progress(TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(),
                   TimeElapsedColumn(), TextColumn("{task.fields[status]}"),
-                  disable=not progress) as bar:
+                  disable=not progress,
+                  console=console()) as bar:
         task = bar.add_task("train", total=cfg.iterations, completed=start, status="compiling")
         t_loop = time.perf_counter()
         for it in range(start, cfg.iterations):

@@ -38,9 +38,9 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from rich.console import Console
 from rich.table import Table
 
+from apeg_mjx import reports
 from apeg_mjx.cases import DEFAULT_CASES
 from apeg_mjx.env import EnvConfig
 from apeg_mjx.io_utils import atomic_write_text
@@ -51,7 +51,7 @@ from apeg_mjx.world import initial_qpos
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 from grasp_steps import fixed_grasps  # noqa: E402
 
-console = Console(width=int(os.environ.get("COLUMNS", 160)))
+console = reports.console()
 CASES = {lv: DEFAULT_CASES / lv for lv in ("moderate", "severe")}
 
 

@@ -33,9 +33,9 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from rich.console import Console
 from rich.table import Table
 
+from apeg_mjx import reports
 from apeg_mjx.aot import compile_concurrently, memory_gib, peak_gib
 from apeg_mjx.assets import ur5e_robotiq as robot
 from apeg_mjx.camera import RAY_GEOMGROUP
@@ -45,7 +45,7 @@ from apeg_mjx.io_utils import atomic_write_text
 from apeg_mjx.scene_gen.scene import SceneConfig, generate_scene
 from apeg_mjx.world import build_world, initial_qpos
 
-console = Console(width=int(os.environ.get("COLUMNS", 160)))
+console = reports.console()
 
 
 def timed(fn):

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import pathlib
 import sys
 import time
@@ -23,10 +22,9 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-from rich.console import Console
 from rich.table import Table
 
-from apeg_mjx import raycast
+from apeg_mjx import raycast, reports
 from apeg_mjx.assets import ur5e_robotiq as robot
 from apeg_mjx.camera import render_depth_c
 from apeg_mjx.grounding import MetadataGrounder
@@ -38,7 +36,7 @@ from apeg_mjx.views import ViewConfig, view_table
 from apeg_mjx.world import build_world, initial_qpos
 
 PAPER_SECONDS = 0.071
-console = Console(width=int(os.environ.get("COLUMNS", 150)))
+console = reports.console(150)
 
 
 def observation(camera):

@@ -30,7 +30,6 @@ import json
 import os
 import platform
 import statistics
-import sys
 import time
 
 import jax
@@ -38,9 +37,9 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from mujoco import mjx
-from rich.console import Console
 from rich.table import Table
 
+from apeg_mjx import reports
 from apeg_mjx.io_utils import atomic_write_text
 from apeg_mjx.scene_gen.assets import object_asset
 from apeg_mjx.scene_gen.catalog import builtin_catalog, model_mesh
@@ -51,7 +50,7 @@ SCENE_SIZES = (20, 30)
 C_STEPS = 2000
 
 # Wide tables when piped to a file (rich defaults to 80 columns there).
-console = Console(width=None if sys.stdout.isatty() or "COLUMNS" in os.environ else 150)
+console = reports.console(150)
 
 
 def timed(fn, *args, **kwargs):

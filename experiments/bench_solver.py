@@ -28,15 +28,15 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-from rich.console import Console
 from rich.table import Table
 
+from apeg_mjx import reports
 from apeg_mjx.aot import compile_concurrently
 from apeg_mjx.env import FAILURE, INFEASIBLE, SUCCESS, EnvConfig
 from apeg_mjx.io_utils import write_benchmark_json
 from apeg_mjx.scene_gen.scene import Scene, isolated_scenes, scene_set
 
-console = Console(width=int(os.environ.get("COLUMNS", 160)))
+console = reports.console()
 ISOLATED = ("block_red", "can_soda")
 DEFAULT_PAIRS = 64  # the environment's broadphase limit (TrainConfig / EvalConfig default)
 

@@ -12,18 +12,17 @@ which is what a sweep cost before the loop could be shared.
 from __future__ import annotations
 
 import argparse
-import os
 import time
 
 import jax
 import jax.numpy as jnp
-from rich.console import Console
 from rich.table import Table
 
+from apeg_mjx import reports
 from apeg_mjx.io_utils import write_benchmark_json
 from apeg_mjx.train import TRAIN, TrainConfig, Trainer
 
-console = Console(width=int(os.environ.get("COLUMNS", 160)))
+console = reports.console()
 
 
 def main(argv=None):

@@ -16,20 +16,19 @@ and for several devices the scaling efficiency against one device at the same pe
 from __future__ import annotations
 
 import argparse
-import os
 import time
 
 import jax
 import jax.numpy as jnp
-from rich.console import Console
 from rich.table import Table
 
+from apeg_mjx import reports
 from apeg_mjx.aot import compile_concurrently, memory_gib
 from apeg_mjx.io_utils import enable_jax_cache, write_benchmark_json
 from apeg_mjx.sharding import make_mesh
 from apeg_mjx.train import TRAIN, TrainConfig, Trainer
 
-console = Console(width=int(os.environ.get("COLUMNS", 160)))
+console = reports.console()
 
 
 def make_trainer(num_envs: int, devices: int, objects: int, updates: int,

@@ -15,20 +15,19 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import pathlib
 import time
 
-from rich.console import Console
 from rich.table import Table
 
+from apeg_mjx import reports
 from apeg_mjx.cases import DEFAULT_CASES, LEVELS, load_cases
 from apeg_mjx.diagnosis import COLUMNS, Breakdown, check_sums, grasp_success_rate
 from apeg_mjx.io_utils import atomic_write_text
 from apeg_mjx.methods import METHODS
 from apeg_mjx.protocol import EvalConfig, LevelRunner, run_level
 
-console = Console(width=int(os.environ.get("COLUMNS", 160)))
+console = reports.console()
 
 
 def markdown(level: str, counts: dict, objects: int, episodes: int) -> str:

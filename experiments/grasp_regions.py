@@ -18,16 +18,14 @@ from __future__ import annotations
 import argparse
 import functools
 import json
-import os
 import pathlib
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from rich.console import Console
 from rich.table import Table
 
-from apeg_mjx import raycast
+from apeg_mjx import raycast, reports
 from apeg_mjx.camera import render_depth_c
 from apeg_mjx.cases import DEFAULT_CASES, LEVELS, load_cases
 from apeg_mjx.grasping import GraspConfig, best_region, generate_grasps
@@ -38,7 +36,7 @@ from apeg_mjx.scene_gen.occlusion import target_occlusion
 from apeg_mjx.views import ViewConfig, view_table
 from apeg_mjx.world import build_world, initial_qpos
 
-console = Console(width=int(os.environ.get("COLUMNS", 160)))
+console = reports.console()
 
 
 @functools.partial(jax.jit, static_argnames=("num_objects", "radius", "grasp"))

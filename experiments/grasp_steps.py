@@ -22,21 +22,20 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from rich.console import Console
 from rich.table import Table
 
+from apeg_mjx import reports
 from apeg_mjx.env import GRASP_PHASES, EnvConfig, GraspAction
 from apeg_mjx.io_utils import atomic_write_text
 from apeg_mjx.loop import ClosedLoop
 from apeg_mjx.world import build_world
 
-console = Console(width=int(os.environ.get("COLUMNS", 160)))
+console = reports.console()
 PHASES = tuple(f"{name}_seconds" for name in GRASP_PHASES)
 DEFAULT_SETTINGS = ("0.002:1", "0.002:1:1e-5", "0.002:0.75", "0.002:0.5", "0.003:1", "0.004:1",
                     "0.004:0.9", "0.004:0.75", "0.004:0.5", "0.005:1", "0.005:0.6", "0.008:1")

@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
 import pathlib
 import sys
 import time
@@ -26,9 +25,9 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-from rich.console import Console
 from rich.table import Table
 
+from apeg_mjx import reports
 from apeg_mjx.assets.ur5e_robotiq import GripperConfig
 from apeg_mjx.cases import DEFAULT_CASES, LEVELS, load_cases
 from apeg_mjx.diagnosis import FAILURE_CLASSES, SUCCESS_CLASSES, GraspDiagnosis, GraspTrace
@@ -40,7 +39,7 @@ from apeg_mjx.world import build_world
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 from grasp_steps import fixed_grasps  # noqa: E402
 
-console = Console(width=int(os.environ.get("COLUMNS", 160)))
+console = reports.console()
 
 
 def parse_variant(spec: str) -> tuple[str, dict, dict]:

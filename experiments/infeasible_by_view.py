@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import pathlib
 
 import jax
@@ -42,10 +41,9 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from grasp_regions import propose_at, propose_cloud  # experiments/: the same jitted proposal
-from rich.console import Console
 from rich.table import Table
 
-from apeg_mjx import raycast
+from apeg_mjx import raycast, reports
 from apeg_mjx.assets import ur5e_robotiq as robot
 from apeg_mjx.camera import render_depth_c
 from apeg_mjx.cases import DEFAULT_CASES, LEVELS, load_cases
@@ -60,7 +58,7 @@ from apeg_mjx.physics import robot_geom_masks
 from apeg_mjx.views import ViewConfig, view_table
 from apeg_mjx.world import build_world, initial_qpos
 
-console = Console(width=int(os.environ.get("COLUMNS", 160)))
+console = reports.console()
 
 
 class PathCheck:

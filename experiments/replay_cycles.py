@@ -13,21 +13,20 @@ env's outcome. Episodes are not stopped at their target here.
 from __future__ import annotations
 
 import argparse
-import os
 import pathlib
 import time
 
 import jax
 import numpy as np
-from rich.console import Console
 
+from apeg_mjx import reports
 from apeg_mjx.cases import DEFAULT_CASES, LEVELS, load_cases
 from apeg_mjx.env import OUTCOME_NAMES
 from apeg_mjx.methods import METHOD_INDEX, METHODS
 from apeg_mjx.protocol import EvalConfig, LevelRunner, episode_ids
 from apeg_mjx.sharding import put
 
-console = Console(width=int(os.environ.get("COLUMNS", 160)))
+console = reports.console()
 
 
 def main(argv=None) -> int:

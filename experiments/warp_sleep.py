@@ -15,22 +15,21 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import pathlib
 import sys
 
 import jax
 import numpy as np
-from rich.console import Console
 from rich.table import Table
 
+from apeg_mjx import reports
 from apeg_mjx.cases import DEFAULT_CASES, LEVELS, load_cases
 from apeg_mjx.io_utils import atomic_write_text
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 from grasp_steps import fixed_grasps, run_setting  # noqa: E402
 
-console = Console(width=int(os.environ.get("COLUMNS", 160)))
+console = reports.console()
 
 
 def main(argv=None):

@@ -65,3 +65,18 @@ def test_help_texts_read_cleanly():
         assert not bare, f"{module}: flags without help: {bare}"
         if importlib.util.find_spec("warp") is None:
             assert "warp}" not in text and ",warp" not in text, module
+
+
+def test_log_console_does_not_wrap_long_lines_in_a_file(monkeypatch, capsys):
+    """Progress lines written to a log (not a terminal) stay whole: 160 columns, or $COLUMNS."""
+    from apeg_mjx.reports import console
+
+    monkeypatch.delenv("COLUMNS", raising=False)
+    line = "severe: cycle 10/15 of batch 3/5 in 45.3 s, target grasped in 115 of 300 episodes"
+    assert len(line) > 80
+    c = console()
+    assert c.width == 160
+    c.print(line)
+    assert capsys.readouterr().out == line + "\n"
+    monkeypatch.setenv("COLUMNS", "97")
+    assert console().width == 97
