@@ -23,6 +23,9 @@ CASES_VERSION = 2
 DEFAULT_CASES = pathlib.Path(__file__).resolve().parent / "data" / "cases"
 # Fig. 5's strata of the target's initial occlusion from the start view (the last includes 1).
 OCCLUSION_STRATA = ((0.0, 0.3), (0.3, 0.7), (0.7, 1.0))
+# Scene seeds at and above this are training arrangements (``trainer.scene_seeds``); a case set
+# tries only seeds below it, so no policy is evaluated on the arrangements it trained on.
+TRAIN_SCENE_SEEDS = 1_000_000
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,6 +50,12 @@ class CaseSetConfig:
             check_range("CaseSetConfig.objects", self.objects, 1, 40)
         check_range("CaseSetConfig.max_seeds", self.max_seeds, 0, 10 ** 6)
         check_range("CaseSetConfig.workers", self.workers, 0, 256)
+        hi = TRAIN_SCENE_SEEDS - self.seed_budget
+        if not 0 <= self.seed <= hi:
+            raise ValueError(f"CaseSetConfig.seed={self.seed} is outside the allowed range [0, "
+                             f"{hi}]: the seeds a case set tries (up to {self.seed_budget} from "
+                             f"it) stay below {TRAIN_SCENE_SEEDS}, where training arrangements "
+                             "begin")
         if self.max_seeds and self.max_seeds < self.count:
             raise ValueError(f"CaseSetConfig.max_seeds={self.max_seeds} is below count="
                              f"{self.count}: every case needs its own seed")

@@ -54,11 +54,18 @@ def check_readable(path, what: str = "checkpoint") -> None:
     _read(path, what)
 
 
-def _restore(path, template, what: str):
-    """The file's arrays in ``template``'s order, checked, its tree structure and meta."""
+def _restore(path, template, what: str, prefix: str = ""):
+    """The file's arrays in ``template``'s order, checked, its tree structure and meta.
+    ``prefix``: ``template`` is the subtree at this tree path of the saved tree (the file's
+    other arrays are ignored)."""
     path = pathlib.Path(path)
     saved = _read(path, what)
     meta = json.loads(saved.pop(META_KEY)) if META_KEY in saved else None
+    if prefix:
+        saved = {k[len(prefix):]: v for k, v in saved.items()
+                 if k.startswith(prefix) and k[len(prefix):len(prefix) + 1] in (".", "[")}
+        if not saved:
+            raise ValueError(f"{what}: {path} holds no {prefix[1:]!r} arrays")
     keys, leaves, treedef = _paths(template)
     missing = [k for k in keys if k not in saved]
     extra = sorted(set(saved) - set(keys))
@@ -76,15 +83,16 @@ def _restore(path, template, what: str):
     return restored, treedef, meta
 
 
-def check_tree(path, template, what: str = "checkpoint") -> None:
+def check_tree(path, template, what: str = "checkpoint", prefix: str = "") -> None:
     """``load_tree``'s checks (paths, shapes, dtypes) against a ``template`` that may hold
     ``jax.ShapeDtypeStruct`` leaves (``jax.eval_shape``: nothing compiled), nothing placed."""
-    _restore(path, template, what)
+    _restore(path, template, what, prefix)
 
 
-def load_tree(path, template, shardings, what: str = "checkpoint"):
+def load_tree(path, template, shardings, what: str = "checkpoint", prefix: str = ""):
     """``(tree, meta)`` from ``save_tree``'s file: every leaf of ``template`` must be in it at
-    its tree path with the same shape and dtype; placed with ``shardings`` (a prefix of the
-    tree). Errors name ``what``, the file and the bad array."""
-    restored, treedef, meta = _restore(path, template, what)
+    its tree path (below ``prefix``, e.g. ``".agent"``: one field of a saved dataclass) with
+    the same shape and dtype; placed with ``shardings`` (a prefix of the tree). Errors name
+    ``what``, the file and the bad array."""
+    restored, treedef, meta = _restore(path, template, what, prefix)
     return put(jax.tree_util.tree_unflatten(treedef, restored), shardings), meta

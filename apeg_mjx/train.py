@@ -15,6 +15,8 @@ end) and ``policy.msgpack`` (actor parameters, for ``eval``); with ``--eval-roun
 ``summary.json`` (the held-out comparison, and the policy's paired difference to the
 confidence pick with its 95 % interval) and ``heldout_episodes.csv``. ``--resume`` continues
 from the checkpoint to the same result as an uninterrupted run with the same flags.
+``--init-agent RUN/checkpoint.msgpack`` starts from another run's agent instead of a random
+one (fine-tuning on another clutter level or object count), on a fresh replay.
 """
 
 from __future__ import annotations
@@ -44,7 +46,7 @@ from apeg_mjx.loop import LoopConfig
 from apeg_mjx.metrics import paired_difference, write_episodes
 from apeg_mjx.reports import console, fmt_difference, fmt_mean_std, learning_curve
 from apeg_mjx.sharding import DistConfig, agreed, initialize, is_main_process, make_mesh, to_host
-from apeg_mjx.trainer import TRAIN, Carry, TrainConfig, Trainer
+from apeg_mjx.trainer import TRAIN, Carry, TrainConfig, Trainer, scene_seeds
 
 CHECKPOINT, POLICY, METRICS, CURVE = ("checkpoint.msgpack", "policy.msgpack", "metrics.jsonl",
                                       "learning_curve.png")
@@ -58,8 +60,11 @@ HELDOUT_FIELDS = ("level", "round", "case", "method", "target_success", "attempt
 def _config_record(cfg: TrainConfig, dsac: DSACConfig, loop_cfg: LoopConfig,
                    env_cfg: EnvConfig) -> dict:
     skip = {"out", "resume", "iterations", "checkpoint_every", "eval_rounds", "time_limit",
-            "plot", "compile_workers", "scene_workers"}  # may change on resume
+            "plot", "compile_workers", "scene_workers",  # may change on resume
+            "init_agent"}  # only where the run started: config.json's "start"
     rec = {k: v for k, v in dataclasses.asdict(cfg).items() if k not in skip}
+    seeds = scene_seeds(cfg, cfg.scenes + cfg.eval_scenes)
+    rec["scene_seeds"] = [seeds.start, seeds.stop]  # a resume must rebuild the same bank
     return {"train": rec, "dsac": dataclasses.asdict(dsac), "loop": dataclasses.asdict(loop_cfg),
             "env": dataclasses.asdict(env_cfg)}
 
@@ -102,6 +107,13 @@ def load_checkpoint(out: pathlib.Path, template: Carry, shardings) -> Carry:
     small = load_tree(out / CHECKPOINT, template.replace(env=compact_state(template.env)),
                       shardings, "--resume")[0]
     return small.replace(env=expand_state(small.env, template.env))
+
+
+def start_agent(path, carry: Carry, shardings: Carry) -> Carry:
+    """``carry`` with the agent of another run's checkpoint at ``path`` (``--init-agent``):
+    its shapes must be this configuration's; the replay, envs and iteration stay ``carry``'s."""
+    agent = load_tree(path, carry.agent, shardings.agent, "--init-agent", prefix=".agent")[0]
+    return carry.replace(agent=agent)
 
 
 def write_metrics(out: pathlib.Path, rows: list[dict]) -> None:
@@ -154,21 +166,34 @@ def run(cfg: TrainConfig, dsac: DSACConfig = DSACConfig(), loop_cfg: LoopConfig 
     elif (out / CHECKPOINT).exists():
         raise FileExistsError(f"{out / CHECKPOINT} exists: pass --resume to continue that run, "
                               "or choose another --out")
+    init_agent = cfg.init_agent and not cfg.resume  # a resumed run has its own agent
+    if init_agent:
+        check_readable(cfg.init_agent, "--init-agent")
     t0 = time.perf_counter()
     trainer = _trainer(cfg, dsac, loop_cfg, env_cfg, record, dist.devices)
-    if cfg.resume:  # the checkpoint's arrays against the carry's shapes (traced, not compiled)
+    if cfg.resume or init_agent:  # the files' arrays against the carry's shapes (traced)
         init = trainer.init  # a compiled program where this process compiled it already
         shapes = (init.out_info if isinstance(init, jax.stages.Compiled)
                   else jax.eval_shape(init, jax.random.PRNGKey(cfg.seed)))
-        check_tree(out / CHECKPOINT, shapes.replace(env=compact_state(shapes.env)), "--resume")
+        if cfg.resume:
+            check_tree(out / CHECKPOINT, shapes.replace(env=compact_state(shapes.env)),
+                       "--resume")
+        else:
+            check_tree(cfg.init_agent, shapes.agent, "--init-agent", prefix=".agent")
     trainer.compile(cfg.compile_workers, heldout=cfg.eval_rounds > 0,
                     log=print if progress else lambda *a: None)
     carry = trainer.init(jax.random.PRNGKey(cfg.seed))
     rows: list[dict] = []
     if cfg.resume:
         carry = load_checkpoint(out, carry, trainer.carry_sharding)
-    elif is_main_process():
-        atomic_write_text(out / "config.json", json.dumps(record, indent=2) + "\n")
+    else:
+        if init_agent:
+            carry = start_agent(cfg.init_agent, carry, trainer.carry_sharding)
+        if is_main_process():
+            origin = {"init_agent": str(pathlib.Path(cfg.init_agent).resolve())
+                     if init_agent else ""}
+            atomic_write_text(out / "config.json",
+                              json.dumps({**record, "start": origin}, indent=2) + "\n")
     start = int(to_host(carry.iteration))
     if cfg.resume:
         rows = [r for r in read_metrics(out) if r["iteration"] <= start]

@@ -13,6 +13,7 @@ import numpy as np
 from flax import struct
 
 from apeg_mjx.assets.ur5e_robotiq import DEPTH_NOISE
+from apeg_mjx.cases import TRAIN_SCENE_SEEDS
 from apeg_mjx.config import check_choice, check_range, field
 from apeg_mjx.dsac import replay
 from apeg_mjx.dsac.agent import DSAC, AgentState, DSACConfig
@@ -55,6 +56,10 @@ class TrainConfig:
     seed: int = field(0, "makes the run reproducible (scenes, policy, envs)")
     out: str = field("runs/train", "folder for metrics, curve, checkpoints")
     resume: bool = field(False, "continue from OUT/checkpoint.msgpack")
+    init_agent: str = field("", "start the agent (actor, critics, temperature, optimisers) "
+                            "from another run's checkpoint.msgpack instead of at random; "
+                            "replay, envs and iteration count start fresh (fine-tuning, e.g. "
+                            "on another clutter level); '' = random")
     plot: bool = field(True, "write learning_curve.png (--no-plot where matplotlib is missing; "
                        "--replot makes it later from metrics.jsonl)")
     time_limit: float = field(0.0, "stop (with a checkpoint) after this many seconds of "
@@ -81,6 +86,7 @@ class TrainConfig:
         check_range("TrainConfig.max_geom_pairs", self.max_geom_pairs, 0, 4096)
         check_range("TrainConfig.noise_a", self.noise_a, 0.0, 0.1)
         check_range("TrainConfig.noise_b", self.noise_b, 0.0, 0.1)
+        check_range("TrainConfig.seed", self.seed, 0, 9_999)  # scene seeds stay in range
         check_range("TrainConfig.checkpoint_every", self.checkpoint_every, 1, 10 ** 7)
         check_range("TrainConfig.time_limit", self.time_limit, 0.0, 1e7)
         check_range("TrainConfig.compile_workers", self.compile_workers, 0, 64)
@@ -103,15 +109,20 @@ class Carry:
     iteration: jax.Array  # () int32, iterations done
 
 
+def scene_seeds(cfg: TrainConfig, count: int) -> range:
+    """The scene-generator seeds of the bank: ``cfg.scenes`` training, then held-out ones."""
+    base = TRAIN_SCENE_SEEDS + cfg.seed * 100_003  # above every case set's seeds
+    return range(base, base + count)
+
+
 def make_scenes(cfg: TrainConfig, count: int):
     """``count`` settled arrangements of one object set (numpy, outside jit)."""
     import os
 
     from apeg_mjx.scene_gen.scene import scene_set
 
-    base = cfg.seed * 100_003
     workers = cfg.scene_workers or min(os.cpu_count() or 1, 16)
-    return scene_set(cfg.objects, range(base, base + count), cfg.clutter, workers)
+    return scene_set(cfg.objects, scene_seeds(cfg, count), cfg.clutter, workers)
 
 
 # Iteration modes: learn; the RL policy's argmax; top confidence; a sample from the RL policy;

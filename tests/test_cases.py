@@ -110,3 +110,24 @@ def test_packaged_cases_are_found_from_another_working_directory(tmp_path):
         scenes = load_cases(DEFAULT_CASES / level)
         assert m["count"] == len(scenes) and m["level"] == level
         assert {len(s.object_names) for s in scenes} == {m["objects"]}
+
+
+def test_no_case_seed_is_a_training_arrangement():
+    """Case sets (the packaged ones included) and train's scene banks use disjoint seeds, so no
+    policy is evaluated on arrangements it trained on; a case seed in train's range is refused."""
+    from apeg_mjx.cases import TRAIN_SCENE_SEEDS
+    from apeg_mjx.trainer import TrainConfig, scene_seeds
+
+    case_seeds = set()
+    for level in ("moderate", "severe"):
+        m = json.loads((DEFAULT_CASES / level / "manifest.json").read_text())
+        case_seeds |= {c["seed"] for c in m["cases"]} | {c["seed"] for c in m["skipped"]}
+    assert case_seeds and max(case_seeds) < TRAIN_SCENE_SEEDS
+    banks = [set(scene_seeds(TrainConfig(seed=s, scenes=4096, eval_scenes=4096), 8192))
+             for s in (0, 1, 9_999)]
+    assert all(min(b) >= TRAIN_SCENE_SEEDS for b in banks)
+    assert not banks[0] & banks[1]  # runs of other seeds train on other arrangements
+    with pytest.raises(ValueError, match=r"CaseSetConfig.seed=999995 .* stay below 1000000"):
+        CaseSetConfig(seed=TRAIN_SCENE_SEEDS - 5, count=1)
+    with pytest.raises(ValueError, match="TrainConfig.seed=-1"):
+        TrainConfig(seed=-1)

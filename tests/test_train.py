@@ -96,6 +96,27 @@ def test_resume_gives_the_uninterrupted_result(straight, tmp_path):
     np.testing.assert_array_equal(carry.env.data.qpos, resumed.env.data.qpos)
 
 
+def test_init_agent_continues_another_runs_agent_on_a_fresh_replay(straight, tmp_path, capsys):
+    """Fine-tuning: --init-agent takes the agent (parameters, optimisers, update count) of
+    another run's checkpoint; the replay, envs and iteration count start fresh."""
+    out, carry, _, _ = straight
+    assert int(carry.agent.step) >= 2  # so a fresh agent (step <= 1 after one iteration) fails
+    ft, rows, _ = run(TrainConfig(iterations=1, out=str(tmp_path / "ft"),
+                                  init_agent=str(out / CHECKPOINT), **TINY), progress=False)
+    assert [r["iteration"] for r in rows] == [1] and int(ft.iteration) == 1
+    assert int(ft.buffer.size) <= TINY["num_envs"] < int(carry.buffer.size)
+    updates = TINY["updates_per_iteration"] * int(ft.buffer.size >= TINY["batch_size"])
+    assert int(ft.agent.step) == int(carry.agent.step) + updates
+    saved = json.loads((tmp_path / "ft" / "config.json").read_text())
+    assert saved["start"]["init_agent"] == str((out / CHECKPOINT).resolve())
+    # a file that is not a training checkpoint, and no file: named, before anything runs
+    assert main(["--out", str(tmp_path / "bad"), "--init-agent", str(out / POLICY)]) == 2
+    assert f"--init-agent: {out / POLICY} holds no 'agent' arrays" in capsys.readouterr().err
+    assert main(["--out", str(tmp_path / "bad"), "--init-agent", str(tmp_path / "none")]) == 2
+    assert "--init-agent: no file at" in capsys.readouterr().err
+    assert not (tmp_path / "bad" / CHECKPOINT).exists()
+
+
 def test_bad_resume_and_overwrite_are_errors(straight, tmp_path, capsys):
     out = straight[0]
     assert main(["--out", str(out), "--num-envs", "2", "--objects", "2"]) == 2
