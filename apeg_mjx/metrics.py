@@ -74,15 +74,19 @@ def summarize(rows) -> dict:
 
 
 def paired_difference(rows, method: str, baseline: str, level: str, samples: int = 2000,
-                      confidence: float = 0.95, seed: int = 0) -> dict:
+                      confidence: float = 0.95, seed: int = 0,
+                      cluster: str | None = "case") -> dict:
     """``method`` minus ``baseline`` at ``level`` on the episodes both ran: TSR and GSR as
-    (difference, low, high), the interval a paired percentile bootstrap over those episodes
-    (``samples`` resamples, two-sided ``confidence``), and ``pairs``.
+    (difference, low, high), the interval a paired percentile bootstrap (``samples``
+    resamples, two-sided ``confidence``), ``pairs`` and ``clusters``.
 
-    Episodes pair by (round, case): the same arrangement, so the case-to-case spread, which
-    dwarfs the methods' difference, cancels. TSR is the mean target success, GSR the pooled
-    successes / grasps of the paired episodes. A difference is resolved where its interval
-    excludes 0. Raises ``ValueError`` where the two methods share no episode."""
+    Episodes pair by (round, case): the same start, so the case-to-case spread, which dwarfs
+    the methods' difference, cancels. TSR is the mean target success, GSR the pooled
+    successes / grasps of the paired episodes. The bootstrap draws whole clusters of pairs,
+    those sharing the row field ``cluster`` (eval: ``case``, the arrangement, whose rounds
+    repeat it; train: ``scene``), so the interval holds the arrangement-to-arrangement
+    spread; ``None`` draws single pairs. A difference is resolved where its interval excludes
+    0. Raises ``ValueError`` where the two methods share no episode."""
     def by_pair(m):
         return {(int(r["round"]), int(r["case"])): r for r in rows
                 if r["level"] == level and r["method"] == m}
@@ -92,23 +96,32 @@ def paired_difference(rows, method: str, baseline: str, level: str, samples: int
     if not keys:
         raise ValueError(f"paired_difference: {method!r} and {baseline!r} share no (round, case) "
                          f"episode at level {level!r}")
-    cols = {f: np.array([[float(a[k][f]), float(b[k][f])] for k in keys])
-            for f in ("target_success", "grasp_successes", "grasps")}
-    idx = np.random.default_rng(seed).integers(0, len(keys), (samples, len(keys)))
+    groups = [k if cluster is None else str(a[k][cluster]) for k in keys]
+    names = sorted(set(groups), key=str)
+    member = np.array([names.index(g) for g in groups])
+    # per cluster and method (0: method, 1: baseline): target successes, episodes, grasp
+    # successes, grasps; a resample's statistic is a ratio of summed cluster totals
+    tot = {f: np.zeros((len(names), 2)) for f in ("target_success", "grasp_successes", "grasps")}
+    for i, k in enumerate(keys):
+        for f in tot:
+            tot[f][member[i]] += (float(a[k][f]), float(b[k][f]))
+    count = np.bincount(member, minlength=len(names)).astype(float)
+    idx = np.random.default_rng(seed).integers(0, len(names), (samples, len(names)))
 
     def tsr(sel):
-        return np.mean(cols["target_success"][sel, 0] - cols["target_success"][sel, 1], -1)
+        ok = tot["target_success"][sel].sum(-2)
+        return (ok[..., 0] - ok[..., 1]) / count[sel].sum(-1)
 
     def gsr(sel):
-        s, g = cols["grasp_successes"][sel].sum(-2), cols["grasps"][sel].sum(-2)
+        s, g = tot["grasp_successes"][sel].sum(-2), tot["grasps"][sel].sum(-2)
         r = s / np.maximum(g, 1)
         return r[..., 0] - r[..., 1]
 
     tail = 50 * (1 - confidence)
-    out = {"pairs": len(keys)}
+    out = {"pairs": len(keys), "clusters": len(names)}
     for name, fn in (("TSR", tsr), ("GSR", gsr)):
         low, high = np.percentile(fn(idx), [tail, 100 - tail])
-        out[name] = (float(fn(np.arange(len(keys)))), float(low), float(high))
+        out[name] = (float(fn(np.arange(len(names)))), float(low), float(high))
     return out
 
 

@@ -60,7 +60,7 @@ def table1_md(summary, levels, timing, policy_note: str = "") -> str:
 def table2_md(summary, levels, rows=()) -> str:
     """Table II from eval's summary; with the episode ``rows``, also what the RL policy adds:
     apeg minus joint_confidence (the same loop, the confidence pick instead of the policy),
-    paired by (round, case), with its 95 % interval (``metrics.paired_difference``)."""
+    paired by (round, case), with its 95 % interval over cases (``metrics.paired_difference``)."""
     lines = ["# Table II: ablations (TSR / AGM)", "", "| modules | method | " +
              " | ".join(f"{lv} TSR | {lv} AGM" for lv in levels) + " |",
              "|---|---|" + "---|---|" * len(levels)]
@@ -79,10 +79,10 @@ def table2_md(summary, levels, rows=()) -> str:
             pass
     if added:
         lines += ["", "What G-RL adds (apeg - joint_confidence, paired by round and case; "
-                  "difference [95 % interval]):", "",
-                  "| level | TSR | GSR | paired episodes |", "|---|---|---|---|"]
+                  "difference [95 % interval, a bootstrap over cases]):", "",
+                  "| level | TSR | GSR | paired episodes | cases |", "|---|---|---|---|---|"]
         lines += [f"| {lv} | {fmt_difference(d['TSR'])} | {fmt_difference(d['GSR'])} | "
-                  f"{d['pairs']} |" for lv, d in added]
+                  f"{d['pairs']} | {d['clusters']} |" for lv, d in added]
     return "\n".join(lines) + "\n"
 
 

@@ -51,8 +51,8 @@ from apeg_mjx.trainer import TRAIN, Carry, TrainConfig, Trainer, scene_seeds
 CHECKPOINT, POLICY, METRICS, CURVE = ("checkpoint.msgpack", "policy.msgpack", "metrics.jsonl",
                                       "learning_curve.png")
 HELDOUT_EPISODES = "heldout_episodes.csv"
-HELDOUT_FIELDS = ("level", "round", "case", "method", "target_success", "attempts", "grasps",
-                  "grasp_successes", "infeasible", "no_grasp")
+HELDOUT_FIELDS = ("level", "round", "case", "scene", "method", "target_success", "attempts",
+                  "grasps", "grasp_successes", "infeasible", "no_grasp")
 
 
 # --- files -----------------------------------------------------------------------------------
@@ -241,7 +241,8 @@ def run(cfg: TrainConfig, dsac: DSACConfig = DSACConfig(), loop_cfg: LoopConfig 
         summary["heldout"], heldout_rows = trainer.compare_heldout(carry, cfg.eval_rounds)
         summary["heldout_seconds"] = time.perf_counter() - t
         summary["heldout_difference"] = {
-            f"{m} - confidence": paired_difference(heldout_rows, m, "confidence", "heldout")
+            f"{m} - confidence": paired_difference(heldout_rows, m, "confidence", "heldout",
+                                                 cluster="scene")
             for m in ("policy", "policy_sample")}
         if is_main_process():
             write_episodes(out / HELDOUT_EPISODES, heldout_rows, HELDOUT_FIELDS)

@@ -369,7 +369,8 @@ class Trainer:
         chosen candidate ranked its outcome (``metrics.value_auc``, over all cycles run);
         and the episode rows (``episode_metrics``' with level "heldout", method, round and
         ``case`` = the env: the same (round, case) is the same start for every method, which
-        ``metrics.paired_difference`` pairs).
+        ``metrics.paired_difference`` pairs; ``scene`` = its arrangement, the bootstrap's
+        cluster).
         """
         out, all_rows = {}, []
         A, B = self.cfg.max_attempts, self.cfg.num_envs
@@ -377,6 +378,7 @@ class Trainer:
             rows, values, outcomes = [], [], []
             for r in range(rounds):
                 env, prop = self.start(jax.random.PRNGKey(seed + r), True)
+                scene = to_host(env.info["scene"])  # each env's held-out arrangement
                 # A copy of the agent and buffer: iterate donates its carry, and the caller's
                 # (and the next round's) must stay intact.
                 c = jax.tree_util.tree_map(jnp.copy, carry.replace(env=None, prop=None)).replace(
@@ -391,6 +393,7 @@ class Trainer:
                 # An env's first episode ends at its target or at the attempt limit, as
                 # episode_metrics counts it; later cycles belong to its next episode.
                 rows += [{"level": "heldout", "method": name, "round": r, "case": e,
+                          "scene": int(scene[e]),
                           **episode_metrics(outcome[:, e], target[:, e], np.zeros(A), 0.0, A)}
                          for e in range(B)]
             out[name] = {**summarize(rows)[("heldout", name)],

@@ -84,6 +84,17 @@ def test_paired_difference_of_a_hand_made_log_and_against_the_normal_interval():
     assert d["TSR"][0] == pytest.approx(diff.mean())
     assert d["TSR"][1] == pytest.approx(diff.mean() - half, abs=0.01)
     assert d["TSR"][2] == pytest.approx(diff.mean() + half, abs=0.01)
+    # rounds repeating each case's outcome: drawing whole cases widens the interval by about
+    # sqrt(rounds) over drawing single pairs, the point estimate the same
+    wins = [1, 1, 1, 1, 1, 1, 0, 0, 0, 0]  # per case, 'a' succeeds where 'b' fails, or both fail
+    rep = [row(m, c, int(m == "a" and w), 0, 1, rnd=r) for m in "ab" for c, w in enumerate(wins)
+           for r in range(5)]
+    by_case = paired_difference(rep, "a", "b", "moderate", samples=4000)
+    by_pair = paired_difference(rep, "a", "b", "moderate", samples=4000, cluster=None)
+    assert by_case["pairs"] == by_pair["pairs"] == 50 and by_case["clusters"] == 10
+    assert by_case["TSR"][0] == by_pair["TSR"][0] == pytest.approx(0.6)
+    width = [d["TSR"][2] - d["TSR"][1] for d in (by_case, by_pair)]
+    assert width[0] / width[1] == pytest.approx(np.sqrt(5), rel=0.2)
     # Table II of a level part-way through (the two methods on no common case yet) leaves the
     # difference out instead of failing; once they share one, it is there
     from apeg_mjx.reports import table2_md
@@ -160,7 +171,7 @@ def test_every_method_runs_a_short_episode(quick_run):
     table2 = (out / "table2.md").read_text()
     assert "OVO + SVO + G-RL" in table2
     # what the policy adds, paired over the 2 cases both ran
-    assert "What G-RL adds" in table2 and table2.rstrip().endswith("| 2 |")
+    assert "What G-RL adds" in table2 and table2.rstrip().endswith("| 2 | 2 |")
     assert all(("moderate", m) in summary for m in METHODS)
 
 

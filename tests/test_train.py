@@ -60,9 +60,10 @@ def test_short_run_trains_and_writes_its_files(straight):
 
     episodes = read_episodes(out / HELDOUT_EPISODES, HELDOUT_FIELDS)
     assert len(episodes) == 4 * 2  # 4 methods x 2 envs x 1 round
+    assert {r["scene"] for r in episodes} == {"2"}  # the bank's one held-out arrangement
     for name in ("policy", "policy_sample"):
         d = summary["heldout_difference"][f"{name} - confidence"]
-        assert d == paired_difference(episodes, name, "confidence", "heldout")
+        assert d == paired_difference(episodes, name, "confidence", "heldout", cluster="scene")
         assert d["pairs"] == 2 and d["TSR"][1] <= d["TSR"][0] <= d["TSR"][2]
 
 
