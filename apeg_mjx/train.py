@@ -63,8 +63,7 @@ def _config_record(cfg: TrainConfig, dsac: DSACConfig, loop_cfg: LoopConfig,
             "plot", "compile_workers", "scene_workers",  # may change on resume
             "init_agent"}  # only where the run started: config.json's "start"
     rec = {k: v for k, v in dataclasses.asdict(cfg).items() if k not in skip}
-    seeds = scene_seeds(cfg, cfg.scenes + cfg.eval_scenes)
-    rec["scene_seeds"] = [seeds.start, seeds.stop]  # a resume must rebuild the same bank
+    rec["scene_seeds_from"] = scene_seeds(cfg).start  # a resume must rebuild the same bank
     return {"train": rec, "dsac": dataclasses.asdict(dsac), "loop": dataclasses.asdict(loop_cfg),
             "env": dataclasses.asdict(env_cfg)}
 

@@ -109,10 +109,12 @@ class Carry:
     iteration: jax.Array  # () int32, iterations done
 
 
-def scene_seeds(cfg: TrainConfig, count: int) -> range:
-    """The scene-generator seeds of the bank: ``cfg.scenes`` training, then held-out ones."""
+def scene_seeds(cfg: TrainConfig) -> range:
+    """The scene-generator seeds a run's bank is drawn from, in order: the first
+    ``cfg.scenes`` that settle are training arrangements, the next ``cfg.eval_scenes``
+    held-out ones (a seed whose arrangement cannot be settled is skipped)."""
     base = TRAIN_SCENE_SEEDS + cfg.seed * 100_003  # above every case set's seeds
-    return range(base, base + count)
+    return range(base, base + 100_003)
 
 
 def make_scenes(cfg: TrainConfig, count: int):
@@ -122,7 +124,7 @@ def make_scenes(cfg: TrainConfig, count: int):
     from apeg_mjx.scene_gen.scene import scene_set
 
     workers = cfg.scene_workers or min(os.cpu_count() or 1, 16)
-    return scene_set(cfg.objects, scene_seeds(cfg, count), cfg.clutter, workers)
+    return scene_set(cfg.objects, scene_seeds(cfg), cfg.clutter, workers, count=count)
 
 
 # Iteration modes: learn; the RL policy's argmax; top confidence; a sample from the RL policy;

@@ -123,8 +123,7 @@ def test_no_case_seed_is_a_training_arrangement():
         m = json.loads((DEFAULT_CASES / level / "manifest.json").read_text())
         case_seeds |= {c["seed"] for c in m["cases"]} | {c["seed"] for c in m["skipped"]}
     assert case_seeds and max(case_seeds) < TRAIN_SCENE_SEEDS
-    banks = [set(scene_seeds(TrainConfig(seed=s, scenes=4096, eval_scenes=4096), 8192))
-             for s in (0, 1, 9_999)]
+    banks = [set(scene_seeds(TrainConfig(seed=s))) for s in (0, 1, 9_999)]
     assert all(min(b) >= TRAIN_SCENE_SEEDS for b in banks)
     assert not banks[0] & banks[1]  # runs of other seeds train on other arrangements
     with pytest.raises(ValueError, match=r"CaseSetConfig.seed=999995 .* stay below 1000000"):

@@ -99,6 +99,30 @@ def test_scene_set_shares_one_object_set_and_is_the_same_in_parallel():
         scene_set(5, [1], workers=0)
 
 
+
+def test_scene_set_of_a_count_skips_seeds_that_cannot_be_settled(monkeypatch):
+    """train's bank: the first ``count`` seeds that settle, in order, the first one included;
+    too few is an error naming the count."""
+    import json
+
+    from apeg_mjx.scene_gen import scene as scene_mod
+
+    real = scene_mod.generate_scene
+
+    def flaky(cfg, **kw):
+        if cfg.seed in (3, 5):
+            raise scene_mod.SceneGenerationError(f"seed {cfg.seed} cannot be settled")
+        return real(cfg, **kw)
+
+    monkeypatch.setattr(scene_mod, "generate_scene", flaky)
+    got = scene_set(3, range(3, 10), workers=1, count=3)
+    assert [json.loads(sc.settings)["seed"] for sc in got] == [4, 6, 7]
+    assert {sc.object_names for sc in got} == {got[0].object_names}
+    with pytest.raises(ValueError, match="only 2 of the 4 seeds 3..6 settle .* 3 were asked"):
+        scene_set(3, range(3, 7), workers=1, count=3)
+    with pytest.raises(scene_mod.SceneGenerationError):  # without a count every seed must settle
+        scene_set(3, [4, 5], workers=1)
+
 def test_case_file_round_trip(severe_scene, tmp_path):
     path = write_case(severe_scene, tmp_path / "case.txt")
     loaded = read_case(path)

@@ -419,32 +419,70 @@ def generate_scene(cfg: SceneConfig, catalog: Catalog | None = None,
     return dataclasses.replace(scene, poses=poses)
 
 
-def _arrangement(args) -> Scene:  # module level: a process pool pickles it by name
-    cfg, names = args
-    return generate_scene(cfg, object_names=names)
+def _arrangement(args) -> Scene | None:  # module level: a process pool pickles it by name
+    cfg, names, skip = args
+    try:
+        return generate_scene(cfg, object_names=names)
+    except SceneGenerationError:
+        if skip:
+            return None
+        raise
 
 
-def scene_set(objects: int, seeds, clutter: str = "auto", workers: int = 1) -> list[Scene]:
+def scene_set(objects: int, seeds, clutter: str = "auto", workers: int = 1,
+              count: int | None = None) -> list[Scene]:
     """One settled scene per seed, all of the object set that the first seed samples (one
     compiled MJX world takes them all). ``workers`` > 1 settles them in that many processes
-    (MuJoCo C, no JAX): the same scenes, faster on a many-core host."""
+    (MuJoCo C, no JAX): the same scenes, faster on a many-core host.
+
+    ``count``: ``seeds`` are candidates in order and the first ``count`` whose arrangement
+    settles are used (a seed that cannot be settled is skipped; a scene's ``settings`` name
+    its seed); ``ValueError`` where fewer settle. None: every seed must settle."""
     seeds = [int(s) for s in seeds]
     if not seeds:
         raise ValueError("scene_set: seeds must not be empty")
     check_range("scene_set workers", workers, 1, 256)
-    first = generate_scene(SceneConfig(objects=objects, seed=seeds[0], clutter=clutter))
-    jobs = [(SceneConfig(objects=objects, seed=s, clutter=clutter), first.object_names)
-            for s in seeds[1:]]
-    if workers == 1 or len(jobs) < 2:
-        return [first] + [_arrangement(j) for j in jobs]
-    import concurrent.futures
-    import multiprocessing
+    if count is not None:
+        check_range("scene_set count", count, 1, len(seeds))
+    skip = count is not None
+    todo = iter(seeds)
+    first = None
+    for seed in todo:
+        first = _arrangement((SceneConfig(objects=objects, seed=seed, clutter=clutter), None,
+                              skip))
+        if first is not None or not skip:
+            break
+    out = [first] if first is not None else []
+    want = len(seeds) if count is None else count
+    pool = None
+    try:
+        while len(out) < want:
+            # exactly the scenes still missing: the same seeds are used for any pool size
+            batch = [s for _, s in zip(range(want - len(out)), todo)]
+            if not batch:
+                raise ValueError(f"scene_set: only {len(out)} of the {len(seeds)} seeds "
+                                 f"{seeds[0]}..{seeds[-1]} settle {objects} objects at clutter "
+                                 f"{clutter!r}; {count} were asked for")
+            jobs = [(SceneConfig(objects=objects, seed=s, clutter=clutter),
+                     first.object_names, skip) for s in batch]
+            if workers > 1 and len(jobs) > 1:
+                if pool is None:
+                    import concurrent.futures
+                    import multiprocessing
 
-    # spawn, not fork: the caller may hold JAX's threads, which a forked child must not inherit.
-    with concurrent.futures.ProcessPoolExecutor(
-            min(workers, len(jobs)), mp_context=multiprocessing.get_context("spawn")) as pool:
-        chunk = max(len(jobs) // (4 * workers), 1)
-        return [first] + list(pool.map(_arrangement, jobs, chunksize=chunk))
+                    # spawn, not fork: the caller may hold JAX's threads, which a forked child
+                    # must not inherit.
+                    pool = concurrent.futures.ProcessPoolExecutor(
+                        min(workers, len(jobs)), mp_context=multiprocessing.get_context("spawn"))
+                chunk = max(len(jobs) // (4 * workers), 1)
+                results = list(pool.map(_arrangement, jobs, chunksize=chunk))
+            else:
+                results = [_arrangement(j) for j in jobs]
+            out += [r for r in results if r is not None]
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    return out
 
 
 PARKED_POSE = (4.0, 4.0, 0.05, 1.0, 0.0, 0.0, 0.0)  # world xyz + wxyz: off the table, unseen
