@@ -424,9 +424,9 @@ def _arrangement(args) -> Scene | None:  # module level: a process pool pickles 
     try:
         return generate_scene(cfg, object_names=names)
     except SceneGenerationError:
-        if skip:
-            return None
-        raise
+        if not skip:
+            raise
+    return None
 
 
 def scene_set(objects: int, seeds, clutter: str = "auto", workers: int = 1,
@@ -444,9 +444,7 @@ def scene_set(objects: int, seeds, clutter: str = "auto", workers: int = 1,
     check_range("scene_set workers", workers, 1, 256)
     if count is not None:
         check_range("scene_set count", count, 1, len(seeds))
-    skip = count is not None
-    todo = iter(seeds)
-    first = None
+    skip, todo, first = count is not None, iter(seeds), None
     for seed in todo:
         first = _arrangement((SceneConfig(objects=objects, seed=seed, clutter=clutter), None,
                               skip))
@@ -466,12 +464,9 @@ def scene_set(objects: int, seeds, clutter: str = "auto", workers: int = 1,
             jobs = [(SceneConfig(objects=objects, seed=s, clutter=clutter),
                      first.object_names, skip) for s in batch]
             if workers > 1 and len(jobs) > 1:
-                if pool is None:
+                if pool is None:  # spawn: a fork must not inherit the caller's JAX threads
                     import concurrent.futures
                     import multiprocessing
-
-                    # spawn, not fork: the caller may hold JAX's threads, which a forked child
-                    # must not inherit.
                     pool = concurrent.futures.ProcessPoolExecutor(
                         min(workers, len(jobs)), mp_context=multiprocessing.get_context("spawn"))
                 chunk = max(len(jobs) // (4 * workers), 1)
