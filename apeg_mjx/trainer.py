@@ -49,6 +49,10 @@ class TrainConfig:
     warmup_iterations: int = field(4, "epsilon falls from 1 to epsilon_final over these")
     epsilon_final: float = field(0.1, "exploration toward the most confident candidate after "
                                  "warm-up")
+    all_candidates: bool = field(False, "also execute every other valid candidate of each "
+                                 "env's state, alone from that state, and train the critics on "
+                                 "all their outcomes (one grasp per candidate and cycle: cheap "
+                                 "on the c backend)")
     max_geom_pairs: int = field(64, "MJX broadphase limit (0 = unlimited)")
     noise_a: float = field(DEPTH_NOISE[0], "depth noise std at 0 m, m (eval's by default)")
     noise_b: float = field(DEPTH_NOISE[1], "depth noise std growth, 1/m (std = a + b z^2)")
@@ -289,8 +293,26 @@ class Trainer:
         one = jax.tree_util.tree_map(lambda x: x[0], prop)
         example = {"obs": one, "next_obs": one, "action": jnp.zeros((), jnp.int32),
                    "reward": jnp.zeros(()), "done": jnp.zeros(())}
+        if self.cfg.all_candidates:
+            K = prop.mask.shape[-1]
+            example |= {"all_reward": jnp.zeros(K), "all_done": jnp.zeros(K)}
         buf = replay.init(example, self.cfg.replay_capacity)
         return Carry(env, prop, agent, buf, rng, jnp.zeros((), jnp.int32))
+
+    def _all_outcomes(self, env: State, prop: Proposal):
+        """Every candidate of each env (B,) executed alone from its state: reward (B, K) and
+        whether it grasped a target (B, K); masked candidates are not executed (no grasp)."""
+        K = prop.mask.shape[-1]
+
+        def one(e, p):
+            def cand(k):
+                act = self.loop.action(p, k).replace(execute=p.mask[k])
+                s = self.loop.env.step(e, act)
+                return s.reward, s.metrics["target_success"] > 0
+
+            return jax.vmap(cand)(jnp.arange(K))
+
+        return jax.vmap(one)(env, prop)
 
     def epsilon(self, it):
         cfg = self.cfg
@@ -318,6 +340,18 @@ class Trainer:
         valid = jnp.any(c.prop.mask, -1)
         trans = {"obs": c.prop, "next_obs": prop, "action": a, "reward": nxt.reward,
                  "done": ended.astype(jnp.float32)}
+        extra = {}
+        if cfg.all_candidates:  # the outcome of every other candidate, from the same state
+            K = c.prop.mask.shape[-1]
+            r_all, hit_all = jax.lax.cond(
+                training, self._all_outcomes,
+                lambda e, p: (jnp.zeros((B, K)), jnp.zeros((B, K), bool)), c.env, c.prop)
+            last = (nxt.info["grasps"] >= cfg.max_attempts)[:, None]
+            trans |= {"all_reward": r_all, "all_done": (hit_all | last).astype(jnp.float32)}
+            lifts = c.prop.mask & (r_all > 0)
+            extra = {"candidates_lifting": jnp.sum(lifts) / jnp.maximum(jnp.sum(c.prop.mask), 1),
+                     "oracle_target": jnp.sum(jnp.any(c.prop.mask & hit_all, -1))
+                     / jnp.maximum(jnp.sum(valid), 1)}
         buf = replay.add(c.buffer, trans, valid & training)
 
         def update(st, r):
@@ -346,6 +380,7 @@ class Trainer:
         metrics = {
             **info,
             **diagnostics,
+            **extra,
             "epsilon": eps,
             "reward": jnp.mean(nxt.reward),
             "grasps": jnp.sum(executed),

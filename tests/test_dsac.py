@@ -42,6 +42,16 @@ def test_losses_match_numpy_reference():
     np.testing.assert_allclose(ours_v, v, rtol=1e-5)
     np.testing.assert_allclose(losses.critic_loss(j(q1), j(q2), jnp.asarray(action), j(reward),
                                                   j(done), ours_v, gamma), c, rtol=1e-5)
+    # every candidate's outcome known: the ones not taken (action 0) add their own mean
+    # squared error to r + gamma (1 - done) V(s), loop-summed here
+    r_all, d_all = rng.normal(size=(B, K)), (rng.random((B, K)) < 0.3).astype(float)
+    v_now = rng.normal(size=B)
+    err = [(q1[b, k] - y_k) ** 2 + (q2[b, k] - y_k) ** 2
+           for b in range(B) for k in range(1, K) if mask[b, k]
+           for y_k in [r_all[b, k] + gamma * (1 - d_all[b, k]) * v_now[b]]]
+    np.testing.assert_allclose(
+        losses.critic_loss(j(q1), j(q2), jnp.asarray(action), j(reward), j(done), ours_v, gamma,
+                           (j(r_all), j(d_all), j(v_now), jm)), c + np.mean(err), rtol=1e-5)
     np.testing.assert_allclose(losses.actor_loss(j(logits), j(q1), j(q2), jm, alpha),
                                np.mean(a), rtol=1e-5)
     np.testing.assert_allclose(losses.temperature_loss(jnp.log(alpha), j(logits), jm),

@@ -131,6 +131,27 @@ def test_bad_resume_and_overwrite_are_errors(straight, tmp_path, capsys):
     assert "TrainConfig.num_envs=0 is outside" in capsys.readouterr().err
 
 
+def test_all_candidates_label_every_candidate_and_the_taken_one_as_executed(tmp_path):
+    """--all-candidates: each replay row holds the outcome of every valid candidate executed
+    alone from its state; the taken candidate's equals the grasp the env executed (the c
+    backend steps every simulation alone, bit-identical at any batch); masked ones have
+    none; the critics train on them (finite losses)."""
+    cfg = TrainConfig(iterations=3, out=str(tmp_path), all_candidates=True,
+                      **{**TINY, "objects": 3})
+    carry, rows, _ = run(cfg, progress=False)
+    n = int(carry.buffer.size)
+    data = jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], carry.buffer.data)
+    taken = np.take_along_axis(data["all_reward"], data["action"][:, None], 1)[:, 0]
+    np.testing.assert_array_equal(taken, data["reward"])
+    mask = np.asarray(data["obs"].mask)
+    assert n >= 4 and mask.sum() > n  # more than one candidate somewhere
+    assert set(np.unique(data["all_reward"][mask])) <= {10.0, -1.0, -2.0}
+    assert np.all(data["all_reward"][~mask] == -1.0)  # not executed: no grasp
+    assert int(carry.agent.step) >= 1
+    for r in rows:
+        assert np.isfinite(r["critic_loss"]) and 0 <= r["candidates_lifting"] <= 1
+
+
 def test_shared_loop_serves_another_batch_size_and_rejects_other_settings():
     """Trainer(loop=) (a batch-size sweep): the same env and scenes at another num_envs; a loop
     of other scenes or env settings is refused with the field named."""

@@ -98,10 +98,17 @@ class DSAC:
         v_next = losses.soft_value(next_logits, tq1, tq2, nxt["mask"], alpha,
                                    self.prior_logits(nxt))
 
+        others = None
+        if "all_reward" in batch:  # every candidate's outcome (TrainConfig.all_candidates)
+            tq1s, tq2s = self.q(st.target_critic, obs)
+            v_now = losses.soft_value(self.logits(st.actor, obs), tq1s, tq2s, obs["mask"],
+                                      alpha, self.prior_logits(obs))
+            others = (batch["all_reward"], batch["all_done"], v_now, obs["mask"])
+
         def critic_fn(p):
             q1, q2 = self.q(p, obs)
             return losses.critic_loss(q1, q2, batch["action"], batch["reward"], batch["done"],
-                                      v_next, cfg.gamma)
+                                      v_next, cfg.gamma, others)
 
         c_loss, c_grad = jax.value_and_grad(critic_fn)(st.critic)
         upd, critic_opt = self.opt.update(c_grad, st.critic_opt, st.critic)

@@ -11,7 +11,8 @@ pi ~ pi_0 exp(Q / alpha): where the critic cannot tell candidates apart, the pri
 stands; where it can, its values decide.
 
 - V(s') = sum_a pi(a|s') [min(Q1', Q2')(s', a) - alpha (log pi(a|s') - r(s', a))]   (target critics)
-- critic: sum_i mean_B (Q_i(s, a) - (r + gamma (1 - done) V(s')))^2
+- critic: sum_i mean_B (Q_i(s, a) - (r + gamma (1 - done) V(s')))^2; with every candidate's
+  outcome known (``critic_loss``'s ``others``), also the candidates not taken
 - actor: mean_B sum_a pi(a|s) [alpha (log pi(a|s) - r(s, a)) - min(Q1, Q2)(s, a)]
 - temperature: mean_B sum_a pi(a|s) [-log_alpha (log pi(a|s) + H_target)], gradient on log_alpha
   (the usual parametrisation of alpha = exp(log_alpha)); H_target = -c log(1 / K) (the paper's
@@ -60,12 +61,25 @@ def soft_value(target_logits, q1_target, q2_target, mask, alpha, prior_logits=No
     return jnp.sum(p * (q - alpha * (logp - prior_relative(prior_logits, mask))), axis=-1)
 
 
-def critic_loss(q1, q2, action, reward, done, next_value, gamma):
-    """Sum over the twin critics of the mean squared TD error at the taken actions."""
+def critic_loss(q1, q2, action, reward, done, next_value, gamma, others=None):
+    """Sum over the twin critics of the mean squared TD error at the taken actions.
+
+    ``others`` = (reward (B, K), done (B, K), value (B,), mask (B, K)): the outcomes of every
+    candidate executed alone from the same states. The candidates not taken add their mean
+    squared error to y = r + gamma (1 - done) V(s), the state's own soft value standing in
+    for the state after them (exact for an infeasible grasp, which changes nothing; close
+    for a failed one), the two terms weighted equally."""
     y = jax.lax.stop_gradient(reward + gamma * (1.0 - done) * next_value)
     q1a = jnp.take_along_axis(q1, action[:, None], axis=-1)[:, 0]
     q2a = jnp.take_along_axis(q2, action[:, None], axis=-1)[:, 0]
-    return jnp.mean((q1a - y) ** 2) + jnp.mean((q2a - y) ** 2)
+    loss = jnp.mean((q1a - y) ** 2) + jnp.mean((q2a - y) ** 2)
+    if others is None:
+        return loss
+    r_all, d_all, value, mask = others
+    y_all = jax.lax.stop_gradient(r_all + gamma * (1.0 - d_all) * value[:, None])
+    w = mask & (jnp.arange(q1.shape[-1])[None, :] != action[:, None])
+    err = jnp.where(w, (q1 - y_all) ** 2 + (q2 - y_all) ** 2, 0.0)
+    return loss + jnp.sum(err) / jnp.maximum(jnp.sum(w), 1)
 
 
 def actor_loss(logits, q1, q2, mask, alpha, prior_logits=None):

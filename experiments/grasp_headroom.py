@@ -1,0 +1,225 @@
+"""What a better grasp choice can add: every candidate of the start view executed, and the
+picks of the policy, the confidence, a random candidate and an oracle scored on the outcomes.
+
+On the packaged cases of each level, for ``--rounds`` rounds, the start of each case as eval's
+``apeg`` episode sees it (the same episode keys, so the same depth noise and candidates). Every
+valid candidate is then executed alone from that start state on the ``c`` backend, so each
+candidate's outcome (lifted / failed / infeasible, and whether the lifted object is the
+instruction's target) is known. From those outcomes, per start state:
+
+- ``policy``: the actor's argmax (``--policy``, default the shipped one);
+- ``confidence``: the generator's most confident candidate (``joint_confidence``'s pick);
+- ``random``: the mean over the valid candidates (a uniform pick, in expectation);
+- ``oracle``: a target-lifting candidate if any, else a lifting one (what a perfect critic
+  would pick at this decision).
+
+The first decision only: the whole episode is eval's. Printed per level: each pick's target
+success (first-grasp TSR), grasp success and infeasible rate, the policy's agreement with the
+confidence pick, and policy - confidence as ``metrics.paired_difference`` computes eval's
+(pairs by (round, case), bootstrap over cases). Also each candidate's outcome by its confidence
+rank, and how well the policy's logits and the confidence rank a start's candidates by outcome
+(pairwise, within each start: 0.5 = chance). Writes ``OUT/grasp_headroom.json`` (every
+candidate's outcome) and ``OUT/grasp_headroom.md``.
+
+    python experiments/grasp_headroom.py --levels moderate severe --rounds 2 --out runs/headroom
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from rich.table import Table
+
+from apeg_mjx import reports
+from apeg_mjx.cases import DEFAULT_CASES, load_cases
+from apeg_mjx.env import FAILURE, INFEASIBLE, SUCCESS
+from apeg_mjx.io_utils import atomic_write_text
+from apeg_mjx.methods import METHOD_INDEX, METHODS
+from apeg_mjx.metrics import paired_difference
+from apeg_mjx.protocol import EvalConfig, LevelRunner, episode_ids, load_policy
+
+console = reports.console()
+CHUNK = 32  # grasps per compiled call (the last chunk padded): one compile per level
+
+
+def start_states(runner: LevelRunner, rounds: int, seed: int):
+    """Eval's ``apeg`` starts of every (round, case): (round (N,), case (N,), proposals)."""
+    n = len(runner.scenes)
+    rnd, case = np.divmod(np.arange(rounds * n), n)
+    ids = episode_ids(rnd, np.full_like(rnd, METHOD_INDEX["apeg"]), case, n)
+    nbv = np.full(len(ids), METHODS["apeg"][0], np.int32)
+    start = jax.jit(runner._start)
+    _, prop = start(jax.random.PRNGKey(seed), jnp.asarray(ids), jnp.asarray(case, jnp.int32),
+                    jnp.asarray(nbv), jnp.zeros(len(ids), bool))
+    return rnd, case, jax.device_get(prop)
+
+
+def execute_all(runner: LevelRunner, case, prop):
+    """Every valid candidate of every start executed alone from the case's start state:
+    (state index (G,), candidate (G,), outcome (G,), target lifted (G,))."""
+    loop, env = runner.loop, runner.loop.env
+    state, cand = np.nonzero(np.asarray(prop.mask))
+    acts = jax.vmap(loop.action)(jax.tree_util.tree_map(lambda x: x[state], prop),
+                                 jnp.asarray(cand))
+
+    @jax.jit
+    def grasp(keys, cases, act):
+        st = jax.vmap(env.reset_to)(keys, cases)
+        out = jax.vmap(env.step)(st, act)
+        return out.info["outcome"], out.metrics["target_success"] > 0
+
+    G = len(state)
+    pad = -G % CHUNK
+    idx = np.concatenate([np.arange(G), np.full(pad, G - 1)]).astype(np.int32)
+    outcome, target = np.zeros(G + pad, np.int32), np.zeros(G + pad, bool)
+    keys = jax.random.split(jax.random.PRNGKey(1), CHUNK)
+    for lo in range(0, G + pad, CHUNK):
+        sl = idx[lo:lo + CHUNK]
+        o, t = jax.device_get(grasp(keys, jnp.asarray(case[state[sl]], jnp.int32),
+                                    jax.tree_util.tree_map(lambda x: x[sl], acts)))
+        outcome[lo:lo + CHUNK], target[lo:lo + CHUNK] = o, t
+        console.log(f"{min(lo + CHUNK, G)}/{G} grasps")
+    return state, cand, outcome[:G], target[:G]
+
+
+def choices(runner: LevelRunner, actor, prop):
+    """(policy's argmax (N,), confidence pick (N,), policy logits (N, K)) over each start's
+    valid candidates."""
+    obs = runner.loop.policy_obs(prop)
+    agent = runner.agent
+    pick = jax.jit(lambda a, o: (agent.greedy(a, o), agent.most_confident(o),
+                                 agent.logits(a, o)))
+    pol, conf, logits = jax.device_get(pick(actor, obs))
+    return np.asarray(pol), np.asarray(conf), np.asarray(logits)
+
+
+def ranking_auc(values, good, valid) -> float:
+    """How often, within one start, a candidate with ``good`` outcome got a higher value than
+    a valid one without (ties half), pooled over the starts' pairs: 0.5 = no better than
+    chance at telling a start's candidates apart, NaN where no start has both kinds."""
+    wins = pairs = 0.0
+    for v, g, m in zip(values, good, valid):
+        a, b = v[m & g], v[m & ~g]
+        if len(a) and len(b):
+            d = a[:, None] - b[None, :]
+            wins += (d > 0).sum() + 0.5 * (d == 0).sum()
+            pairs += d.size
+    return wins / pairs if pairs else float("nan")
+
+
+def score(level, rnd, case, prop, pol, conf, logits, state, cand, outcome, target) -> dict:
+    """Per-pick rates over the starts with a candidate, and policy - confidence (paired)."""
+    N, K = np.asarray(prop.mask).shape
+    out = np.full((N, K), -1)
+    hit = np.zeros((N, K), bool)
+    out[state, cand], hit[state, cand] = outcome, target
+    has = np.asarray(prop.mask).any(1)
+    lift = out == SUCCESS
+    rows, rates = [], {}
+    picks = {"policy": pol, "confidence": conf}
+    for name, k in picks.items():
+        i = np.arange(N)
+        rates[name] = {"target": hit[i, k][has].mean(), "lift": lift[i, k][has].mean(),
+                       "infeasible": (out[i, k] == INFEASIBLE)[has].mean()}
+        rows += [{"level": level, "method": name, "round": int(rnd[j]), "case": int(case[j]),
+                  "target_success": float(hit[j, k[j]]), "grasp_successes": float(lift[j, k[j]]),
+                  "grasps": 1.0} for j in np.nonzero(has)[0]]
+    valid = out >= 0
+    per = lambda a: (a.sum(1)[has] / valid.sum(1)[has]).mean()  # noqa: E731
+    rates["random"] = {"target": per(hit), "lift": per(lift), "infeasible": per(out == INFEASIBLE)}
+    any_hit, any_lift = hit.any(1)[has], lift.any(1)[has]
+    rates["oracle"] = {"target": any_hit.mean(), "lift": (any_hit | any_lift).mean(),
+                       # starts whose every candidate is infeasible
+                       "infeasible": (~((out == SUCCESS) | (out == FAILURE)).any(1))[has].mean()}
+    diff = paired_difference(rows, "policy", "confidence", level)
+    # outcome of each candidate by its confidence rank within its start
+    sc = np.where(np.asarray(prop.mask), np.asarray(prop.score), -np.inf)
+    rank = np.argsort(np.argsort(-sc, axis=1), axis=1)
+    by_rank = []
+    for r in range(min(5, K)):
+        m = valid & (rank == r)
+        if m.sum():
+            by_rank.append({"rank": r + 1, "grasps": int(m.sum()), "target": hit[m].mean(),
+                            "lift": lift[m].mean(), "infeasible": (out[m] == INFEASIBLE).mean()})
+    auc = {f"{name}_{what}": ranking_auc(v, good, valid)
+           for name, v in (("policy", logits), ("confidence", np.asarray(prop.score)))
+           for what, good in (("lift", lift), ("target", hit))}
+    return {"starts": int(has.sum()), "candidates": int(valid.sum()), "ranking_auc": auc,
+            "agreement": float((pol == conf)[has].mean()), "rates": rates,
+            "policy_minus_confidence": diff, "by_rank": by_rank}
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--levels", nargs="+", default=["moderate"], choices=["moderate", "severe"])
+    p.add_argument("--rounds", type=int, default=2)
+    p.add_argument("--policy", default="shipped", help="a policy.msgpack or 'shipped'")
+    p.add_argument("--threads", type=int, default=0, help="c backend threads (0 = all)")
+    p.add_argument("--seed", type=int, default=0, help="eval's noise seed")
+    p.add_argument("--out", default="runs/grasp_headroom")
+    args = p.parse_args(argv)
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    results, md = {}, []
+    for level in args.levels:
+        t0 = time.perf_counter()
+        cfg = EvalConfig(levels=(level,), methods=("apeg",), rounds=args.rounds, impl="c",
+                         threads=args.threads, policy=args.policy, seed=args.seed)
+        runner = LevelRunner(load_cases(DEFAULT_CASES / level), cfg)
+        rnd, case, prop = start_states(runner, args.rounds, args.seed)
+        template = runner._actor_template(prop)
+        actor = load_policy(cfg.policy_path, template)
+        pol, conf, logits = choices(runner, actor, prop)
+        state, cand, outcome, target = execute_all(runner, case, prop)
+        res = score(level, rnd, case, prop, pol, conf, logits, state, cand, outcome, target)
+        res["seconds"] = time.perf_counter() - t0
+        res["grasps"] = {"state": state.tolist(), "candidate": cand.tolist(),
+                         "outcome": outcome.tolist(), "target": target.tolist(),
+                         "round": rnd.tolist(), "case": case.tolist(),
+                         "policy": pol.tolist(), "confidence": conf.tolist()}
+        results[level] = res
+        atomic_write_text(out / "grasp_headroom.json",
+                          json.dumps(results, indent=1, default=float) + "\n")
+        t = Table(title=f"{level}: the first decision of {res['starts']} starts ({args.rounds} "
+                        f"rounds x {len(runner.scenes)} cases), {res['candidates']} candidates "
+                        "executed; policy = confidence pick in "
+                        f"{res['agreement']:.0%} of starts")
+        for c in ("pick", "target lifted", "any object lifted", "infeasible"):
+            t.add_column(c, justify="right")
+        for name, r in res["rates"].items():
+            t.add_row(name, f"{r['target']:.3f}", f"{r['lift']:.3f}", f"{r['infeasible']:.3f}")
+        console.print(t)
+        d = res["policy_minus_confidence"]
+        line = (f"{level}: policy - confidence, first grasp: target {d['TSR'][0]:+.3f} "
+                f"[{d['TSR'][1]:+.3f}, {d['TSR'][2]:+.3f}], lift {d['GSR'][0]:+.3f} "
+                f"[{d['GSR'][1]:+.3f}, {d['GSR'][2]:+.3f}] ({d['pairs']} pairs, "
+                f"{d['clusters']} cases; {res['seconds']:.0f} s)")
+        auc = res["ranking_auc"]
+        line += ("; within a start, a lifting candidate ranked above a failing one by the "
+                 f"policy {auc['policy_lift']:.2f}, by the confidence {auc['confidence_lift']:.2f} "
+                 f"(target-lifting: {auc['policy_target']:.2f} / {auc['confidence_target']:.2f}; "
+                 "0.5 = chance)")
+        console.print(line)
+        rank = Table(title=f"{level}: each candidate's outcome by its confidence rank")
+        for c in ("rank", "grasps", "target lifted", "any lifted", "infeasible"):
+            rank.add_column(c, justify="right")
+        for r in res["by_rank"]:
+            rank.add_row(str(r["rank"]), str(r["grasps"]), f"{r['target']:.3f}",
+                         f"{r['lift']:.3f}", f"{r['infeasible']:.3f}")
+        console.print(rank)
+        md += [f"## {level}", "", "| pick | target lifted | any lifted | infeasible |",
+               "|---|---|---|---|"]
+        md += [f"| {n} | {r['target']:.3f} | {r['lift']:.3f} | {r['infeasible']:.3f} |"
+               for n, r in res["rates"].items()]
+        md += ["", line, ""]
+    atomic_write_text(out / "grasp_headroom.md", "\n".join(md) + "\n")
+
+
+if __name__ == "__main__":
+    main()
