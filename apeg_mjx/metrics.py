@@ -98,7 +98,8 @@ def paired_difference(rows, method: str, baseline: str, level: str, samples: int
                          f"episode at level {level!r}")
     groups = [k if cluster is None else str(a[k][cluster]) for k in keys]
     names = sorted(set(groups), key=str)
-    member = np.array([names.index(g) for g in groups])
+    index = {g: i for i, g in enumerate(names)}
+    member = np.array([index[g] for g in groups])
     # per cluster and method (0: method, 1: baseline): target successes, episodes, grasp
     # successes, grasps; a resample's statistic is a ratio of summed cluster totals
     tot = {f: np.zeros((len(names), 2)) for f in ("target_success", "grasp_successes", "grasps")}
