@@ -1,5 +1,6 @@
 """Case sets: generation that survives bad seeds, stratified by occlusion, remade from its
-manifest byte for byte; the packaged cases found from any working directory."""
+manifest to the same arrangements (within 1e-6); the packaged cases found from any working
+directory."""
 
 import json
 import pathlib
@@ -27,10 +28,30 @@ def remade(tmp_path_factory):
     return manifest, out
 
 
-def test_a_committed_set_is_remade_from_its_manifest_to_the_same_bytes(remade):
+def _same_case_text(new: str, old: str, tol: float = 1e-6) -> bool:
+    """Equal line by line and word by word, numbers within ``tol`` (m and quaternion units):
+    settling on another CPU rounds otherwise, 1e-12 to 1e-9 apart (seen on two x86 hosts)."""
+    a, b = new.split(), old.split()
+    if len(a) != len(b):
+        return False
+    for x, y in zip(a, b):
+        try:
+            if abs(float(x) - float(y)) > tol:
+                return False
+        except ValueError:
+            if x != y:
+                return False
+    return new.splitlines()[0] == old.splitlines()[0] and len(new.splitlines()) == len(
+        old.splitlines())
+
+
+def test_a_committed_set_is_remade_from_its_manifest_to_the_same_arrangements(remade):
     manifest, out = remade
     for case in manifest["cases"]:
-        assert (out / case["file"]).read_bytes() == (SMALL / case["file"]).read_bytes(), case
+        new, old = (out / case["file"]).read_text(), (SMALL / case["file"]).read_text()
+        assert _same_case_text(new, old), case
+    last = old.split()[-1]  # a quaternion component: moved by 1e-3, the check fails
+    assert not _same_case_text(old[:old.rindex(last)] + repr(float(last) + 1e-3) + "\n", old)
     again = json.loads((out / "manifest.json").read_text())
     for key in ("package_version", "commit", "command"):
         again.pop(key), manifest.pop(key)
