@@ -31,18 +31,16 @@ def remade(tmp_path_factory):
 def _same_case_text(new: str, old: str, tol: float = 1e-6) -> bool:
     """Equal line by line and word by word, numbers within ``tol`` (m and quaternion units):
     settling on another CPU rounds otherwise, 1e-12 to 1e-9 apart (seen on two x86 hosts)."""
-    a, b = new.split(), old.split()
-    if len(a) != len(b):
-        return False
-    for x, y in zip(a, b):
+    def close(x, y):
         try:
-            if abs(float(x) - float(y)) > tol:
-                return False
+            return abs(float(x) - float(y)) <= tol
         except ValueError:
-            if x != y:
-                return False
-    return new.splitlines()[0] == old.splitlines()[0] and len(new.splitlines()) == len(
-        old.splitlines())
+            return x == y
+
+    a, b = new.splitlines(), old.splitlines()
+    return len(a) == len(b) and all(
+        len(u.split()) == len(v.split()) and all(map(close, u.split(), v.split()))
+        for u, v in zip(a, b))
 
 
 def test_a_committed_set_is_remade_from_its_manifest_to_the_same_arrangements(remade):
