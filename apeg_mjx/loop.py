@@ -37,6 +37,9 @@ class LoopConfig:
     nbv: str = field("joint", "next-view rule: joint (APeG V_os), occlusion (Breyer V_occ), "
                      "random, fixed (stay at the start view)", choices=NBV_MODES)
     cloud_points: int = field(128, "points of the target's local cloud fed to the policy")
+    cloud_radius: float = field(0.0, "the policy's local cloud: every observed point within this "
+                                "distance of the grasp region's centre, m (the region's "
+                                "neighbours and the table too); 0 = the region's own points")
     gain_rays: int = field(16, "rays per side of each candidate view's gain image")
     declutter_radius: float = field(0.08, "when no target gives a grasp, grasp the object with "
                                     "the most points within this distance of it, m")
@@ -44,6 +47,7 @@ class LoopConfig:
     def __post_init__(self):
         check_choice("LoopConfig.nbv", self.nbv, NBV_MODES)
         check_range("LoopConfig.cloud_points", self.cloud_points, 8, 4096)
+        check_range("LoopConfig.cloud_radius", self.cloud_radius, 0.0, 0.4)
         check_range("LoopConfig.gain_rays", self.gain_rays, 2, 128)
         check_range("LoopConfig.declutter_radius", self.declutter_radius, 0.0, 0.4)
 
@@ -52,7 +56,9 @@ class LoopConfig:
 class Proposal:
     """What the policy sees in one env, and the view chosen for after the grasp.
 
-    ``cloud`` is the target's local cloud in world metres minus ``centre``; grasps are world
+    ``cloud`` is the grasp region's local cloud (with ``LoopConfig.cloud_radius`` > 0 every
+    observed point within that distance of the region) in world metres minus ``centre``, the
+    region's centroid; grasps are world
     frame (rot columns x, closing y, approach z).
     """
 
@@ -141,11 +147,15 @@ class ClosedLoop:
         pick, pos, rot, width, score, mask = best_region(points, valid, masks, tiers, cam_pos,
                                                          self.grasp)
         tgt, region = objects[pick], masks[pick]
-        idx = farthest_point_sampling(points, region, self.cfg.cloud_points)
         n = jnp.maximum(jnp.sum(region), 1)
         centre = jnp.sum(jnp.where(region[:, None], points, 0.0), 0) / n
-        cloud = jnp.where(region[idx, None], points[idx] - centre, 0.0)
-        return Proposal(cloud, region[idx], centre, pos, rot, width, score, mask, tgt,
+        sampled = region
+        if self.cfg.cloud_radius > 0:
+            near = jnp.sum((points - centre) ** 2, -1) < self.cfg.cloud_radius ** 2
+            sampled = region | (valid & near)
+        idx = farthest_point_sampling(points, sampled, self.cfg.cloud_points)
+        cloud = jnp.where(sampled[idx, None], points[idx] - centre, 0.0)
+        return Proposal(cloud, sampled[idx], centre, pos, rot, width, score, mask, tgt,
                         jnp.asarray(view).astype(jnp.int32))
 
     def propose(self, state, rng, nbv=None) -> Proposal:

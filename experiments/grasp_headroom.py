@@ -42,22 +42,37 @@ from apeg_mjx.env import FAILURE, INFEASIBLE, SUCCESS
 from apeg_mjx.io_utils import atomic_write_text
 from apeg_mjx.methods import METHOD_INDEX, METHODS
 from apeg_mjx.metrics import paired_difference
-from apeg_mjx.protocol import EvalConfig, LevelRunner, episode_ids, load_policy
+from apeg_mjx.protocol import EvalConfig, LevelRunner, episode_ids, episode_keys, load_policy
 
 console = reports.console()
 CHUNK = 32  # grasps per compiled call (the last chunk padded): one compile per level
 
 
-def start_states(runner: LevelRunner, rounds: int, seed: int):
-    """Eval's ``apeg`` starts of every (round, case): (round (N,), case (N,), proposals)."""
+def start_states(runner: LevelRunner, rounds: int, seed: int, loop=None):
+    """Eval's ``apeg`` starts of every (round, case): (round (N,), case (N,), proposals), in
+    batches of ``CHUNK`` starts (the last padded; all at once needs ~28 GB for 300 starts).
+    ``loop``: a ``ClosedLoop`` over ``runner``'s env with another ``LoopConfig`` (default the
+    runner's); the same keys as eval's (``episode_keys``), the single-view proposal of
+    ``LevelRunner._start``."""
+    loop = loop or runner.loop
     n = len(runner.scenes)
     rnd, case = np.divmod(np.arange(rounds * n), n)
     ids = episode_ids(rnd, np.full_like(rnd, METHOD_INDEX["apeg"]), case, n)
-    nbv = np.full(len(ids), METHODS["apeg"][0], np.int32)
-    start = jax.jit(runner._start)
-    _, prop = start(jax.random.PRNGKey(seed), jnp.asarray(ids), jnp.asarray(case, jnp.int32),
-                    jnp.asarray(nbv), jnp.zeros(len(ids), bool))
-    return rnd, case, jax.device_get(prop)
+    nbv = jnp.full(CHUNK, METHODS["apeg"][0], jnp.int32)
+
+    @jax.jit
+    def start(ids, cases):
+        keys = episode_keys(jax.random.PRNGKey(seed), ids)
+        st = jax.vmap(loop.env.reset_to)(keys, cases)
+        return jax.vmap(loop.propose)(st, keys, nbv)
+
+    N = len(ids)
+    idx = np.concatenate([np.arange(N), np.full(-N % CHUNK, N - 1)]).astype(np.int32)
+    parts = [jax.device_get(start(jnp.asarray(ids[idx[lo:lo + CHUNK]]),
+                                  jnp.asarray(case[idx[lo:lo + CHUNK]], jnp.int32)))
+             for lo in range(0, len(idx), CHUNK)]
+    prop = jax.tree_util.tree_map(lambda *a: np.concatenate(a)[:N], *parts)
+    return rnd, case, prop
 
 
 def execute_all(runner: LevelRunner, case, prop):

@@ -33,3 +33,32 @@ def test_scan_proposal_is_noisy_and_follows_its_key():
     np.testing.assert_array_equal(prop.score[0], prop.score[2])
     moved = np.linalg.norm(prop.centre[0] - prop.centre[1])
     assert 0 < moved < 0.005, moved  # m: noise of about a millimetre, not another object
+
+
+def test_cloud_radius_adds_the_surroundings_of_the_region_and_nothing_farther():
+    """``LoopConfig.cloud_radius``: the policy's cloud gains the observed points (here the
+    table's) within the radius of the region's centre; 0 keeps the region's own points."""
+    from apeg_mjx.loop import ClosedLoop, LoopConfig
+    from apeg_mjx.world import build_world
+
+    scenes = isolated_scenes(("block_red",), 1)
+    own = ClosedLoop.build(build_world(scenes[0]), scenes)
+    wide = ClosedLoop(own.env, np.asarray(own.scores), LoopConfig(cloud_radius=0.06), own.grid,
+                      own.grasp)
+
+    @jax.jit
+    def clouds():
+        state = own.env.reset_to(jax.random.PRNGKey(0), 0)
+        key = jax.random.PRNGKey(1)
+        return own.propose(state, key), wide.propose(state, key)
+
+    a, b = jax.device_get(clouds())
+    np.testing.assert_allclose(a.centre, b.centre)  # the same region, the same grasps
+    np.testing.assert_array_equal(a.pos, b.pos)
+    pa, pb = a.cloud[a.cloud_mask], b.cloud[b.cloud_mask]
+    reach = [np.linalg.norm(c[:, :2], axis=-1).max() for c in (pa, pb)]
+    assert reach[1] > reach[0] + 0.01, reach  # a 4 cm block is narrower than its surroundings
+    assert np.all(np.linalg.norm(pb, axis=-1) < 0.06 + 1e-6)
+    # The table around the block lies below the block's lowest seen points (its sides stop a few
+    # mm above the table: the depth camera sees them at a grazing angle).
+    assert pb[:, 2].min() < pa[:, 2].min() - 0.004, (pb[:, 2].min(), pa[:, 2].min())

@@ -1,0 +1,225 @@
+"""Can the policy's inputs tell a start's lifting candidates from its failing ones? A supervised
+fit on executed outcomes, scored on cases it was not fitted on.
+
+Reads ``grasp_headroom.json`` (``experiments/grasp_headroom.py``: every valid candidate of eval's
+``apeg`` starts executed alone, so each candidate's outcome is known) and recomputes the same
+starts (the same keys) with the policy's local cloud taken as each ``--cloud-radius`` says
+(``LoopConfig.cloud_radius``: 0 = the grasp region's own points, as the shipped policy sees
+them; r > 0 = every observed point within r of the region's centre, neighbours and table
+included, the paper's "local point clouds around the target region"). Candidates do not depend
+on the cloud, so every input sees the same candidates and outcomes.
+
+For each input and ``--prior``, the actor's network (``GraspNet``, with the confidence as a
+residual prior where ``--prior`` > 0) is fitted by binary cross-entropy to "an object was lifted"
+on the valid candidates, in ``--folds`` folds by case: fitted on the other folds' cases, scored
+on the fold's. Printed per level, pooled over folds, at each of ``--steps``: the within-start
+ranking AUC of a lifting candidate over a failing one (0.5 = chance; the confidence's beside
+it), and the first grasp that the fitted argmax would make (target lifted, any lifted), against
+the confidence pick and the oracle. The scores at every step are printed, none selected on the
+held-out cases. Writes ``OUT/critic_fit.json`` and ``OUT/critic_fit.md``.
+
+    python experiments/critic_fit.py --headroom runs/hr10/grasp_headroom.json --out runs/cfit
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import pathlib
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from rich.table import Table
+
+from apeg_mjx import reports
+from apeg_mjx.cases import DEFAULT_CASES, load_cases
+from apeg_mjx.dsac.agent import OBS_KEYS
+from apeg_mjx.dsac.networks import GraspNet
+from apeg_mjx.env import SUCCESS
+from apeg_mjx.io_utils import atomic_write_text
+from apeg_mjx.loop import ClosedLoop
+from apeg_mjx.protocol import EvalConfig, LevelRunner
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+from grasp_headroom import ranking_auc, start_states  # noqa: E402
+
+console = reports.console()
+
+
+def labelled_starts(level: str, record: dict, radius: float, seed: int):
+    """(policy observations (N, ...) as numpy, labels dict of (N, K) arrays, case (N,)) of the
+    headroom record's starts, the cloud as ``radius`` says. Raises if the recomputed starts'
+    valid candidates are not the record's executed ones."""
+    rounds = max(record["grasps"]["round"]) + 1
+    runner = LevelRunner(load_cases(DEFAULT_CASES / level),
+                         EvalConfig(levels=(level,), methods=("apeg",), rounds=rounds, impl="c",
+                                    seed=seed))
+    base = runner.loop
+    loop = ClosedLoop(base.env, np.asarray(base.scores),
+                      dataclasses.replace(base.cfg, cloud_radius=radius), base.grid, base.grasp)
+    _, case, prop = start_states(runner, rounds, seed, loop)
+    mask = np.asarray(prop.mask)
+    g = record["grasps"]
+    executed = np.zeros_like(mask)
+    executed[g["state"], g["candidate"]] = True
+    if not np.array_equal(executed, mask):
+        raise RuntimeError(f"{level}: the recomputed starts' candidates differ from the headroom "
+                           f"record's in {int((executed != mask).any(1).sum())} of {len(mask)} "
+                           "starts (another commit or seed made the record)")
+    lift, target = np.zeros(mask.shape, bool), np.zeros(mask.shape, bool)
+    lift[g["state"], g["candidate"]] = np.asarray(g["outcome"]) == SUCCESS
+    target[g["state"], g["candidate"]] = g["target"]
+    obs = jax.device_get(jax.jit(loop.policy_obs)(prop))
+    return ({k: np.asarray(obs[k]) for k in OBS_KEYS},
+            {"lift": lift, "target": target, "valid": mask, "score": np.asarray(prop.score)},
+            np.asarray(case))
+
+
+def fit_fold(obs, y, valid, train, test, prior: float, steps, batch: int, lr: float, seed: int):
+    """Held-out logits (len(test), K) at each of ``steps`` of a BCE fit on the ``train``
+    starts (minibatches of ``batch`` starts, Adam)."""
+    net = GraspNet(confidence_prior=prior if prior > 0 else None)
+    rng = jax.random.PRNGKey(seed)
+    params = net.init(rng, *(obs[k][0] for k in OBS_KEYS))
+    opt = optax.adamw(lr, weight_decay=1e-4)
+    opt_state = opt.init(params)
+
+    def logits(p, o):
+        return jax.vmap(lambda *x: net.apply(p, *x))(*(o[k] for k in OBS_KEYS))
+
+    @jax.jit
+    def step(p, s, o, yy, m):
+        def loss(p):
+            bce = optax.sigmoid_binary_cross_entropy(logits(p, o), yy)
+            return jnp.sum(bce * m) / jnp.maximum(jnp.sum(m), 1)
+
+        val, grad = jax.value_and_grad(loss)(p)
+        upd, s = opt.update(grad, s, p)
+        return optax.apply_updates(p, upd), s, val
+
+    predict = jax.jit(logits)
+    held = {k: v[test] for k, v in obs.items()}
+    draw = np.random.default_rng(seed)
+    out, losses = {}, []
+    for i in range(max(steps) + 1):
+        if i in steps:
+            out[i] = np.asarray(predict(params, held))
+        if i == max(steps):
+            break
+        b = draw.choice(train, size=min(batch, len(train)), replace=False)
+        params, opt_state, val = step(params, opt_state, {k: v[b] for k, v in obs.items()},
+                                      y[b].astype(np.float32), valid[b].astype(np.float32))
+        losses.append(float(val))
+    return out, losses
+
+
+def pick_rates(values, lab, rows):
+    """First-grasp (target lifted, any lifted) of each row's argmax over its valid candidates."""
+    v = np.where(lab["valid"][rows], values, -np.inf)
+    k = np.argmax(v, 1)
+    i = np.arange(len(rows))
+    return float(lab["target"][rows][i, k].mean()), float(lab["lift"][rows][i, k].mean())
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--headroom", help="grasp_headroom.py's JSON (every candidate's outcome)",
+                   default="experiments/results/grasp_headroom_shipped/grasp_headroom.json")
+    p.add_argument("--levels", nargs="+", default=["moderate", "severe"])
+    p.add_argument("--cloud-radius", type=float, nargs="+", default=[0.0, 0.1], metavar="M")
+    p.add_argument("--prior", type=float, nargs="+", default=[10.0],
+                   help="the actor's confidence prior weight (0 = none)")
+    p.add_argument("--folds", type=int, default=4)
+    p.add_argument("--steps", type=int, nargs="+", default=[0, 200, 600, 1500])
+    p.add_argument("--batch", type=int, default=16, help="starts per minibatch")
+    p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--seed", type=int, default=0, help="eval's noise seed the record was made with")
+    p.add_argument("--out", default="runs/critic_fit")
+    args = p.parse_args(argv)
+    record = json.loads(pathlib.Path(args.headroom).read_text())
+    missing = [lv for lv in args.levels if lv not in record]
+    if missing:
+        raise SystemExit(f"--levels {missing}: not in {args.headroom} (it has {sorted(record)})")
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    steps = sorted(set(args.steps))
+    results, md = {}, []
+    for level in args.levels:
+        t = Table(title=f"{level}: fitted on the other folds' cases, scored on the held-out "
+                        f"fold's ({args.folds} folds by case)")
+        for c in ("cloud radius m", "prior", "step", "train BCE", "held-out AUC lift",
+                  "AUC target", "pick: target", "pick: lift"):
+            t.add_column(c, justify="right")
+        for radius in args.cloud_radius:
+            t0 = time.perf_counter()
+            obs, lab, case = labelled_starts(level, record[level], radius, args.seed)
+            has = lab["valid"].any(1)
+            cases = np.unique(case[has])
+            fold_of = {c: i % args.folds for i, c in enumerate(np.random.default_rng(0)
+                                                              .permutation(cases))}
+            fold = np.array([fold_of.get(c, -1) for c in case])
+            if radius == args.cloud_radius[0]:
+                conf = lab["score"]
+                rows = np.nonzero(has)[0]
+                ref = {"confidence_auc_lift": ranking_auc(conf[rows], lab["lift"][rows],
+                                                          lab["valid"][rows]),
+                       "confidence_auc_target": ranking_auc(conf[rows], lab["target"][rows],
+                                                            lab["valid"][rows]),
+                       "confidence_pick": pick_rates(conf[rows], lab, rows),
+                       "oracle_target": float(lab["target"][rows].any(1).mean()),
+                       "oracle_lift": float((lab["lift"] | lab["target"])[rows].any(1).mean()),
+                       "starts": int(has.sum()), "candidates": int(lab["valid"].sum())}
+                results[level] = {"reference": ref, "fits": []}
+                t.add_row("confidence", "", "", "", f"{ref['confidence_auc_lift']:.3f}",
+                          f"{ref['confidence_auc_target']:.3f}",
+                          f"{ref['confidence_pick'][0]:.3f}", f"{ref['confidence_pick'][1]:.3f}")
+            for prior in args.prior:
+                held = {s: np.zeros(lab["valid"].shape, np.float32) for s in steps}
+                train_loss = []
+                for f in range(args.folds):
+                    tr, te = np.nonzero(has & (fold != f))[0], np.nonzero(has & (fold == f))[0]
+                    vals, losses = fit_fold(obs, lab["lift"], lab["valid"], tr, te, prior, steps,
+                                            args.batch, args.lr, seed=f)
+                    for s in steps:
+                        held[s][te] = vals[s]
+                    train_loss.append(losses)
+                rows = np.nonzero(has)[0]
+                for s in steps:
+                    v = held[s][rows]
+                    tl = np.mean([ls[max(s - 50, 0):s] for ls in train_loss]) if s else float("nan")
+                    row = {"cloud_radius": radius, "prior": prior, "step": s,
+                           "train_bce": float(tl),
+                           "auc_lift": ranking_auc(v, lab["lift"][rows], lab["valid"][rows]),
+                           "auc_target": ranking_auc(v, lab["target"][rows], lab["valid"][rows]),
+                           "pick": pick_rates(v, lab, rows)}
+                    results[level]["fits"].append(row)
+                    t.add_row(f"{radius:g}", f"{prior:g}", str(s), f"{tl:.3f}",
+                              f"{row['auc_lift']:.3f}", f"{row['auc_target']:.3f}",
+                              f"{row['pick'][0]:.3f}", f"{row['pick'][1]:.3f}")
+            console.log(f"{level} radius {radius:g}: {time.perf_counter() - t0:.0f} s")
+            atomic_write_text(out / "critic_fit.json",
+                              json.dumps(results, indent=1, default=float) + "\n")
+        ref = results[level]["reference"]
+        t.caption = (f"{ref['starts']} starts, {ref['candidates']} candidates; oracle: target "
+                     f"{ref['oracle_target']:.3f}, lift {ref['oracle_lift']:.3f}")
+        console.print(t)
+        md += [f"## {level}", "", t.caption, "",
+               "| cloud radius m | prior | step | train BCE | AUC lift | AUC target | pick: target"
+               " | pick: lift |", "|---|---|---|---|---|---|---|---|",
+               f"| confidence | | | | {ref['confidence_auc_lift']:.3f} | "
+               f"{ref['confidence_auc_target']:.3f} | {ref['confidence_pick'][0]:.3f} | "
+               f"{ref['confidence_pick'][1]:.3f} |"]
+        md += [f"| {r['cloud_radius']:g} | {r['prior']:g} | {r['step']} | {r['train_bce']:.3f} | "
+               f"{r['auc_lift']:.3f} | {r['auc_target']:.3f} | {r['pick'][0]:.3f} | "
+               f"{r['pick'][1]:.3f} |" for r in results[level]["fits"]]
+        md += [""]
+    atomic_write_text(out / "critic_fit.md", "\n".join(md) + "\n")
+
+
+if __name__ == "__main__":
+    main()
