@@ -43,25 +43,29 @@ from apeg_mjx.dsac.networks import GraspNet
 from apeg_mjx.env import SUCCESS
 from apeg_mjx.io_utils import atomic_write_text
 from apeg_mjx.loop import ClosedLoop
+from apeg_mjx.metrics import paired_difference
 from apeg_mjx.protocol import EvalConfig, LevelRunner
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-from grasp_headroom import ranking_auc, start_states  # noqa: E402
+from grasp_headroom import ranking_auc, read_record, start_states  # noqa: E402
 
 console = reports.console()
 
 
-def labelled_starts(level: str, record: dict, radius: float, seed: int):
-    """(policy observations (N, ...) as numpy, labels dict of (N, K) arrays, case (N,)) of the
-    headroom record's starts, the cloud as ``radius`` says. Raises if the recomputed starts'
-    valid candidates are not the record's executed ones."""
+def labelled_starts(level: str, record: dict, radius: float, seed: int, points: int = 0):
+    """(policy observations (N, ...) as numpy, labels dict of (N, K) arrays, case (N,),
+    proposals) of the headroom record's starts, the cloud as ``radius`` says (``points`` > 0:
+    that many cloud points instead of the loop's). Raises if the recomputed starts' valid
+    candidates are not the record's executed ones."""
     rounds = max(record["grasps"]["round"]) + 1
     runner = LevelRunner(load_cases(DEFAULT_CASES / level),
                          EvalConfig(levels=(level,), methods=("apeg",), rounds=rounds, impl="c",
                                     seed=seed))
     base = runner.loop
     loop = ClosedLoop(base.env, np.asarray(base.scores),
-                      dataclasses.replace(base.cfg, cloud_radius=radius), base.grid, base.grasp)
+                      dataclasses.replace(base.cfg, cloud_radius=radius,
+                                          cloud_points=points or base.cfg.cloud_points),
+                      base.grid, base.grasp)
     _, case, prop = start_states(runner, rounds, seed, loop)
     mask = np.asarray(prop.mask)
     g = record["grasps"]
@@ -77,7 +81,54 @@ def labelled_starts(level: str, record: dict, radius: float, seed: int):
     obs = jax.device_get(jax.jit(loop.policy_obs)(prop))
     return ({k: np.asarray(obs[k]) for k in OBS_KEYS},
             {"lift": lift, "target": target, "valid": mask, "score": np.asarray(prop.score)},
-            np.asarray(case))
+            np.asarray(case), prop)
+
+
+FEATURES = ("confidence", "most confident", "width", "approach down", "height over centre",
+            "distance to centre", "points between pads", "points in finger paths",
+            "points at palm", "candidates")
+
+
+def grasp_features(prop) -> np.ndarray:
+    """(N, K, F) hand-made grasp features (``FEATURES``) from a batch of proposals whose cloud
+    holds the region's surroundings (``cloud_radius`` > 0): the confidence, the grasp's pose
+    against the region's centre, and the observed points in the gripper's way, counted in the
+    grasp frame (x, closing y, approach z; pads about 22 x 38 mm, fingers open to 85 mm)."""
+    pos, rot = np.asarray(prop.pos), np.asarray(prop.rot)
+    centre, width, score = np.asarray(prop.centre), np.asarray(prop.width), np.asarray(prop.score)
+    cloud = np.asarray(prop.cloud) + centre[:, None]  # (N, C, 3) world
+    cm = np.asarray(prop.cloud_mask)
+    local = np.einsum("nkji,nkcj->nkci", rot, cloud[:, None] - pos[:, :, None])  # grasp frame
+    x, y, z = local[..., 0], local[..., 1], local[..., 2]
+    seen = cm[:, None, :]
+    pads = (np.abs(x) < 0.011) & (np.abs(z) < 0.019)
+    between = seen & pads & (np.abs(y) < width[..., None] / 2)
+    paths = seen & pads & (np.abs(y) >= width[..., None] / 2) & (np.abs(y) < 0.055)
+    palm = seen & (np.abs(x) < 0.03) & (np.abs(y) < 0.05) & (z > -0.07) & (z < -0.025)
+    sc = np.where(np.asarray(prop.mask), score, -np.inf)
+    top = sc == sc.max(1, keepdims=True)
+    rel = pos - centre[:, None]
+    count = np.broadcast_to(np.asarray(prop.mask).sum(1, keepdims=True), score.shape)
+    return np.stack([score, top, width, -rot[..., 2, 2], rel[..., 2],
+                     np.linalg.norm(rel[..., :2], axis=-1), np.log1p(between.sum(-1)),
+                     np.log1p(paths.sum(-1)), np.log1p(palm.sum(-1)), np.log1p(count)],
+                    -1).astype(np.float64)
+
+
+def fit_logistic(X, y, l2: float = 1.0, iterations: int = 30):
+    """Weights (F + 1,) of an L2-regularised logistic regression (Newton's method) on
+    standardised features; returns a function giving logits of new rows."""
+    mu, sd = X.mean(0), X.std(0) + 1e-9
+    A = np.concatenate([(X - mu) / sd, np.ones((len(X), 1))], 1)
+    w = np.zeros(A.shape[1])
+    reg = np.full(A.shape[1], l2)
+    reg[-1] = 0.0
+    for _ in range(iterations):
+        p = 1 / (1 + np.exp(-A @ w))
+        grad = A.T @ (p - y) + reg * w
+        hess = (A * (p * (1 - p))[:, None]).T @ A + np.diag(reg + 1e-9)
+        w -= np.linalg.solve(hess, grad)
+    return lambda Z: np.concatenate([(Z - mu) / sd, np.ones((len(Z), 1))], 1) @ w, w / np.r_[sd, 1]
 
 
 def fit_fold(obs, y, valid, train, test, prior: float, steps, batch: int, lr: float, seed: int):
@@ -118,6 +169,63 @@ def fit_fold(obs, y, valid, train, test, prior: float, steps, batch: int, lr: fl
     return out, losses
 
 
+def case_folds(case, has, folds: int) -> np.ndarray:
+    """(N,) fold of each start: its case's, cases dealt to folds in a fixed random order; -1
+    for starts without a candidate."""
+    cases = np.unique(case[has])
+    fold_of = {c: i % folds for i, c in enumerate(np.random.default_rng(0).permutation(cases))}
+    return np.array([fold_of.get(c, -1) if h else -1 for c, h in zip(case, has)])
+
+
+def feature_fit(level, record, args, t):
+    """The hand-made features' logistic regression, folds as the networks'; adds its row to
+    ``t`` and returns its record."""
+    _, lab, case, prop = labelled_starts(level, record, args.feature_radius, args.seed,
+                                         points=args.feature_points)
+    X = grasp_features(prop)
+    has = lab["valid"].any(1)
+    fold = case_folds(case, has, args.folds)
+    held = np.zeros(lab["valid"].shape)
+    for f in range(args.folds):
+        tr = (fold != f)[:, None] & lab["valid"] & has[:, None]
+        te = np.nonzero(fold == f)[0]
+        predict, _ = fit_logistic(X[tr], lab["lift"][tr].astype(float))
+        held[te] = predict(X[te].reshape(-1, X.shape[-1])).reshape(len(te), -1)
+    rows = np.nonzero(has)[0]
+    everything = lab["valid"] & has[:, None]
+    _, weights = fit_logistic(X[everything], lab["lift"][everything].astype(float))
+    row = {"auc_lift": ranking_auc(held[rows], lab["lift"][rows], lab["valid"][rows]),
+           "auc_target": ranking_auc(held[rows], lab["target"][rows], lab["valid"][rows]),
+           "pick": pick_rates(held[rows], lab, rows),
+           "minus_confidence": pick_vs_confidence(held[rows], lab, rows, case, level),
+           "weights_per_unit": dict(zip(FEATURES + ("bias",), weights.tolist()))}
+    t.add_row(f"features ({args.feature_radius:g})", "", "", "", f"{row['auc_lift']:.3f}",
+              f"{row['auc_target']:.3f}", f"{row['pick'][0]:.3f}", f"{row['pick'][1]:.3f}")
+    d = row["minus_confidence"]
+    console.print(f"{level}: feature fit - confidence pick, first grasp: target "
+                  f"{d['target'][0]:+.3f} [{d['target'][1]:+.3f}, {d['target'][2]:+.3f}], lift "
+                  f"{d['lift'][0]:+.3f} [{d['lift'][1]:+.3f}, {d['lift'][2]:+.3f}] "
+                  f"({d['pairs']} starts, {d['cases']} cases)")
+    return row
+
+
+def pick_vs_confidence(values, lab, rows, case, level: str) -> dict:
+    """The argmax pick minus the confidence pick on the first grasp, paired by start and
+    bootstrapped over cases as eval's comparisons (``metrics.paired_difference``): target
+    ("TSR") and lift ("GSR") as (difference, low, high)."""
+    n_cases = int(case.max()) + 1
+    out = []
+    for name, v in (("fit", values), ("confidence", lab["score"][rows])):
+        k = np.argmax(np.where(lab["valid"][rows], v, -np.inf), 1)
+        i = np.arange(len(rows))
+        out += [{"level": level, "method": name, "round": int(r // n_cases), "case": int(case[r]),
+                 "target_success": float(lab["target"][r, kk]),
+                 "grasp_successes": float(lab["lift"][r, kk]), "grasps": 1.0}
+                for r, kk in zip(rows, k[i])]
+    d = paired_difference(out, "fit", "confidence", level)
+    return {"target": d["TSR"], "lift": d["GSR"], "pairs": d["pairs"], "cases": d["clusters"]}
+
+
 def pick_rates(values, lab, rows):
     """First-grasp (target lifted, any lifted) of each row's argmax over its valid candidates."""
     v = np.where(lab["valid"][rows], values, -np.inf)
@@ -139,15 +247,20 @@ def main(argv=None):
     p.add_argument("--batch", type=int, default=16, help="starts per minibatch")
     p.add_argument("--lr", type=float, default=3e-4)
     p.add_argument("--seed", type=int, default=0, help="eval's noise seed the record was made with")
+    p.add_argument("--features", action="store_true",
+                   help="also fit a logistic regression on hand-made grasp features (FEATURES)")
+    p.add_argument("--feature-radius", type=float, default=0.1, metavar="M",
+                   help="the features' cloud radius")
+    p.add_argument("--feature-points", type=int, default=1024, help="the features' cloud points")
+    p.add_argument("--skip-networks", action="store_true", help="only the feature fit")
     p.add_argument("--out", default="runs/critic_fit")
     args = p.parse_args(argv)
-    record = json.loads(pathlib.Path(args.headroom).read_text())
-    missing = [lv for lv in args.levels if lv not in record]
-    if missing:
-        raise SystemExit(f"--levels {missing}: not in {args.headroom} (it has {sorted(record)})")
+    record = read_record(args.headroom, args.levels)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     steps = sorted(set(args.steps))
+    if args.skip_networks:  # the first radius's starts still give the confidence's row
+        args.prior, args.cloud_radius = [], args.cloud_radius[:1]
     results, md = {}, []
     for level in args.levels:
         t = Table(title=f"{level}: fitted on the other folds' cases, scored on the held-out "
@@ -157,12 +270,9 @@ def main(argv=None):
             t.add_column(c, justify="right")
         for radius in args.cloud_radius:
             t0 = time.perf_counter()
-            obs, lab, case = labelled_starts(level, record[level], radius, args.seed)
+            obs, lab, case, _ = labelled_starts(level, record[level], radius, args.seed)
             has = lab["valid"].any(1)
-            cases = np.unique(case[has])
-            fold_of = {c: i % args.folds for i, c in enumerate(np.random.default_rng(0)
-                                                              .permutation(cases))}
-            fold = np.array([fold_of.get(c, -1) for c in case])
+            fold = case_folds(case, has, args.folds)
             if radius == args.cloud_radius[0]:
                 conf = lab["score"]
                 rows = np.nonzero(has)[0]
@@ -204,6 +314,10 @@ def main(argv=None):
             console.log(f"{level} radius {radius:g}: {time.perf_counter() - t0:.0f} s")
             atomic_write_text(out / "critic_fit.json",
                               json.dumps(results, indent=1, default=float) + "\n")
+        if args.features:
+            results[level]["features"] = feature_fit(level, record[level], args, t)
+            atomic_write_text(out / "critic_fit.json",
+                              json.dumps(results, indent=1, default=float) + "\n")
         ref = results[level]["reference"]
         t.caption = (f"{ref['starts']} starts, {ref['candidates']} candidates; oracle: target "
                      f"{ref['oracle_target']:.3f}, lift {ref['oracle_lift']:.3f}")
@@ -217,6 +331,15 @@ def main(argv=None):
         md += [f"| {r['cloud_radius']:g} | {r['prior']:g} | {r['step']} | {r['train_bce']:.3f} | "
                f"{r['auc_lift']:.3f} | {r['auc_target']:.3f} | {r['pick'][0]:.3f} | "
                f"{r['pick'][1]:.3f} |" for r in results[level]["fits"]]
+        if args.features:
+            r = results[level]["features"]
+            md += [f"| features ({args.feature_radius:g} m, logistic) | | | | {r['auc_lift']:.3f} "
+                   f"| {r['auc_target']:.3f} | {r['pick'][0]:.3f} | {r['pick'][1]:.3f} |", "",
+                   "Feature fit - confidence pick (paired, bootstrap over cases): target "
+                   "{:+.3f} [{:+.3f}, {:+.3f}], lift {:+.3f} [{:+.3f}, {:+.3f}]".format(
+                       *r["minus_confidence"]["target"], *r["minus_confidence"]["lift"]), "",
+                   "Feature weights (all starts, per unit): " + ", ".join(
+                       f"{k} {v:+.3g}" for k, v in r["weights_per_unit"].items())]
         md += [""]
     atomic_write_text(out / "critic_fit.md", "\n".join(md) + "\n")
 

@@ -75,13 +75,30 @@ def start_states(runner: LevelRunner, rounds: int, seed: int, loop=None):
     return rnd, case, prop
 
 
-def execute_all(runner: LevelRunner, case, prop):
+def read_record(path: str, levels) -> dict:
+    """A ``grasp_headroom.json`` holding every one of ``levels``; a clear ``SystemExit``
+    naming the file or the missing level otherwise (for the scripts that reuse its labels)."""
+    try:
+        record = json.loads(pathlib.Path(path).read_text())
+    except (OSError, ValueError) as e:
+        raise SystemExit(f"--headroom {path}: not a readable grasp_headroom.json ({e})") from e
+    missing = [lv for lv in levels if lv not in record]
+    if missing:
+        raise SystemExit(f"--levels {missing}: not in {path} (it has {sorted(record)})")
+    return record
+
+
+def execute_all(runner: LevelRunner, case, prop, offset=None):
     """Every valid candidate of every start executed alone from the case's start state:
-    (state index (G,), candidate (G,), outcome (G,), target lifted (G,))."""
+    (state index (G,), candidate (G,), outcome (G,), target lifted (G,)). ``offset`` (G, 3),
+    world m: added to each grasp's position (a pose error of that size, for
+    ``grasp_sensitivity.py``)."""
     loop, env = runner.loop, runner.loop.env
     state, cand = np.nonzero(np.asarray(prop.mask))
     acts = jax.vmap(loop.action)(jax.tree_util.tree_map(lambda x: x[state], prop),
                                  jnp.asarray(cand))
+    if offset is not None:
+        acts = acts.replace(pos=acts.pos + jnp.asarray(offset, acts.pos.dtype))
 
     @jax.jit
     def grasp(keys, cases, act):

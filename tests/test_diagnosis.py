@@ -114,3 +114,38 @@ def test_grasp_variants_parses_variants_and_names_a_bad_one():
                        ("x:hand.force=2", "hand.force"), ("x:gripper.force=2", "'force'")):
         with pytest.raises(SystemExit, match=named):
             parse(bad)
+
+
+def test_critic_probes_against_hand_counts():
+    """The headroom experiments' statistics: the within-start AUC counted by hand, the logistic
+    fit recovering known weights, sideways moves perpendicular to the approach, and the grasp
+    features counting points where the gripper's pads, fingers and palm go."""
+    from types import SimpleNamespace
+
+    fit = _load_script("critic_fit")
+    auc = fit.ranking_auc
+    good = np.array([[True, False, True], [True, False, False]])
+    valid = np.array([[True, True, True], [True, True, False]])
+    # start 0: 3 > 2 wins, 1 < 2 loses; start 1: a tie counts half; start 1's third is masked.
+    assert auc(np.array([[3.0, 2, 1], [5.0, 5, 9]]), good, valid) == (1 + 0 + 0.5) / 3
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(4000, 2))
+    y = (rng.random(4000) < 1 / (1 + np.exp(-(X @ [1.5, -1.0] + 0.5)))).astype(float)
+    _, w = fit.fit_logistic(X, y, l2=0.1)
+    np.testing.assert_allclose(w, [1.5, -1.0, 0.5], atol=0.15)
+    rot = np.linalg.qr(rng.normal(size=(50, 3, 3)))[0]
+    d = _load_script("grasp_sensitivity").sideways(rot, rng)
+    np.testing.assert_allclose(np.sum(d * rot[:, :, 2], -1), 0, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(d, axis=-1), 1)
+    # One top-down grasp (approach -z, closing y) of width 4 cm at the origin; the points:
+    # between the pads, in a finger's path, at the palm (4 cm above), and far away.
+    down = np.array([[1.0, 0, 0], [0, -1, 0], [0, 0, -1]])
+    pts = np.array([[0, 0.01, 0], [0, 0.03, 0], [0, 0, 0.04], [0.3, 0, 0]])
+    prop = SimpleNamespace(pos=np.zeros((1, 1, 3)), rot=down[None, None], centre=np.zeros((1, 3)),
+                           width=np.array([[0.04]]), score=np.array([[0.7]]),
+                           cloud=pts[None], cloud_mask=np.ones((1, 4), bool),
+                           mask=np.ones((1, 1), bool))
+    f = dict(zip(fit.FEATURES, fit.grasp_features(prop)[0, 0]))
+    assert f["approach down"] == 1 and f["most confident"] == 1 and f["confidence"] == 0.7
+    for name in ("points between pads", "points in finger paths", "points at palm"):
+        assert f[name] == np.log1p(1), name
