@@ -144,6 +144,26 @@ def load_policy(path: str, template):
     return params
 
 
+POLICY_OBSERVATION = ("cloud_points", "cloud_radius")  # LoopConfig fields the actor's input needs
+
+
+def policy_loop_config(path: str):
+    """The ``LoopConfig`` a policy file was trained with, in what shapes its input
+    (``POLICY_OBSERVATION``: the local cloud's size and radius), read from ``config.json``
+    beside it (train writes both into its OUT); defaults where there is none (the shipped
+    policy, no policy) or it names none. A bad value raises naming the file and field."""
+    from apeg_mjx.loop import LoopConfig
+
+    config = pathlib.Path(path).parent / "config.json" if path else None
+    if config is None or not config.is_file():
+        return LoopConfig()
+    try:
+        loop = json.loads(config.read_text()).get("loop", {})
+        return LoopConfig(**{k: loop[k] for k in POLICY_OBSERVATION if k in loop})
+    except (ValueError, TypeError, AttributeError) as e:
+        raise ValueError(f"{config} (the training config beside policy {path}): {e}") from e
+
+
 def episode_ids(rounds, methods, cases, num_cases: int) -> np.ndarray:
     """A unique int per (round, method, case) of a level, ``methods`` as ``METHOD_INDEX``
     values: the episode's random keys come from it alone, so its depth noise and random views
@@ -178,7 +198,8 @@ class LevelRunner:
         # Episodes run at once (a multiple of the device count); more run batch after batch.
         self.batch_size = -(-min(episodes, cfg.max_batch) // n_dev) * n_dev
         self.loop = ClosedLoop.build(world, scenes, EnvConfig(
-            impl=cfg.impl, threads=cfg.threads, warp_envs=self.batch_size))
+            impl=cfg.impl, threads=cfg.threads, warp_envs=self.batch_size),
+            policy_loop_config(cfg.policy_path if "apeg" in cfg.methods else ""))
         self.agent = DSAC()
         self.scan = jnp.asarray(scan_views(np.asarray(self.loop.view_pos), self.loop.start_view))
         self.max_attempts = max(len(scenes[0].object_names) // 2, 1)

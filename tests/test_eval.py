@@ -263,3 +263,23 @@ def test_an_evaluation_killed_at_random_moments_ends_with_the_same_episodes(quic
             return [{k: v for k, v in r.items() if k not in timed} for r in csv.DictReader(f)]
 
     assert rows(out) == rows(ref_out)
+
+
+def test_eval_observes_as_the_policy_was_trained(tmp_path):
+    """The actor's input settings (local cloud size and radius) come from train's config.json
+    beside the policy; eval's own choices (the view rule) do not; a bad value names the file."""
+    import json
+
+    from apeg_mjx.loop import LoopConfig
+    from apeg_mjx.protocol import policy_loop_config
+
+    policy = tmp_path / "policy.msgpack"
+    assert policy_loop_config(str(policy)) == LoopConfig()  # no config.json: the defaults
+    assert policy_loop_config("") == LoopConfig()
+    (tmp_path / "config.json").write_text(json.dumps(
+        {"loop": {"cloud_points": 64, "cloud_radius": 0.05, "nbv": "random"}}))
+    got = policy_loop_config(str(policy))
+    assert (got.cloud_points, got.cloud_radius, got.nbv) == (64, 0.05, LoopConfig().nbv)
+    (tmp_path / "config.json").write_text(json.dumps({"loop": {"cloud_radius": 0.9}}))
+    with pytest.raises(ValueError, match=r"config\.json.*cloud_radius=0\.9"):
+        policy_loop_config(str(policy))
