@@ -22,7 +22,12 @@ from flax import struct
 
 from apeg_mjx import perception, raycast
 from apeg_mjx.config import check_choice, check_range, field
-from apeg_mjx.dsac.networks import canonical_grasp_points, grasp_as_points
+from apeg_mjx.dsac.networks import (
+    GEOMETRY_FEATURES,
+    canonical_grasp_points,
+    grasp_as_points,
+    grasp_geometry,
+)
 from apeg_mjx.env import EnvConfig, GraspAction, GraspEnv, scene_bank
 from apeg_mjx.grasping import GraspConfig, best_region, farthest_point_sampling
 from apeg_mjx.grounding import MetadataGrounder, grasp_regions
@@ -40,6 +45,9 @@ class LoopConfig:
     cloud_radius: float = field(0.0, "the policy's local cloud: every observed point within this "
                                 "distance of the grasp region's centre, m (the region's "
                                 "neighbours and the table too); 0 = the region's own points")
+    grasp_geometry: bool = field(False, "give the policy each grasp's geometry against its "
+                                 "cloud (dsac.networks.grasp_geometry) beside width and "
+                                 "confidence")
     gain_rays: int = field(16, "rays per side of each candidate view's gain image")
     declutter_radius: float = field(0.08, "when no target gives a grasp, grasp the object with "
                                     "the most points within this distance of it, m")
@@ -50,6 +58,11 @@ class LoopConfig:
         check_range("LoopConfig.cloud_radius", self.cloud_radius, 0.0, 0.4)
         check_range("LoopConfig.gain_rays", self.gain_rays, 2, 128)
         check_range("LoopConfig.declutter_radius", self.declutter_radius, 0.0, 0.4)
+
+    @property
+    def grasp_features(self) -> int:
+        """Per-grasp scalars the policy sees (``grasp_feat``'s last axis)."""
+        return 2 + len(GEOMETRY_FEATURES) * self.grasp_geometry
 
 
 @struct.dataclass
@@ -190,8 +203,12 @@ class ClosedLoop:
     def policy_obs(self, prop: Proposal) -> dict:
         """The DSAC networks' inputs (batched Proposal -> batched dict; see dsac.agent)."""
         def one(p):
-            pts = grasp_as_points(p.pos - p.centre, p.rot, p.width, self.canonical)
+            pos = p.pos - p.centre
+            pts = grasp_as_points(pos, p.rot, p.width, self.canonical)
+            feat = [p.width[:, None], p.score[:, None]]
+            if self.cfg.grasp_geometry:
+                feat.insert(1, grasp_geometry(pos, p.rot, p.width, p.cloud, p.cloud_mask))
             return {"cloud": p.cloud, "cloud_mask": p.cloud_mask, "grasp_pts": pts,
-                    "grasp_feat": jnp.stack([p.width, p.score], -1), "mask": p.mask}
+                    "grasp_feat": jnp.concatenate(feat, -1), "mask": p.mask}
 
         return jax.vmap(one)(prop)

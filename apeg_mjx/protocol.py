@@ -144,14 +144,16 @@ def load_policy(path: str, template):
     return params
 
 
-POLICY_OBSERVATION = ("cloud_points", "cloud_radius")  # LoopConfig fields the actor's input needs
+# LoopConfig fields that shape the actor's input
+POLICY_OBSERVATION = ("cloud_points", "cloud_radius", "grasp_geometry")
 
 
 def policy_loop_config(path: str):
     """The ``LoopConfig`` a policy file was trained with, in what shapes its input
-    (``POLICY_OBSERVATION``: the local cloud's size and radius), read from ``config.json``
-    beside it (train writes both into its OUT); defaults where there is none (the shipped
-    policy, no policy) or it names none. A bad value raises naming the file and field."""
+    (``POLICY_OBSERVATION``: the local cloud's size and radius, the grasp features), read
+    from ``config.json`` beside it (train writes both into its OUT); defaults where there is
+    none (the shipped policy, no policy) or it names none. A bad value raises naming the file
+    and the field."""
     from apeg_mjx.loop import LoopConfig
 
     config = pathlib.Path(path).parent / "config.json" if path else None

@@ -39,7 +39,7 @@ from rich.table import Table
 from apeg_mjx import reports
 from apeg_mjx.cases import DEFAULT_CASES, load_cases
 from apeg_mjx.dsac.agent import OBS_KEYS
-from apeg_mjx.dsac.networks import GraspNet
+from apeg_mjx.dsac.networks import GEOMETRY_FEATURES, GraspNet, grasp_geometry
 from apeg_mjx.env import SUCCESS
 from apeg_mjx.io_utils import atomic_write_text
 from apeg_mjx.loop import ClosedLoop
@@ -84,35 +84,25 @@ def labelled_starts(level: str, record: dict, radius: float, seed: int, points: 
             np.asarray(case), prop)
 
 
-FEATURES = ("confidence", "most confident", "width", "approach down", "height over centre",
-            "distance to centre", "points between pads", "points in finger paths",
-            "points at palm", "candidates")
+FEATURES = ("confidence", "most confident", "width", *GEOMETRY_FEATURES, "candidates")
 
 
 def grasp_features(prop) -> np.ndarray:
-    """(N, K, F) hand-made grasp features (``FEATURES``) from a batch of proposals whose cloud
-    holds the region's surroundings (``cloud_radius`` > 0): the confidence, the grasp's pose
-    against the region's centre, and the observed points in the gripper's way, counted in the
-    grasp frame (x, closing y, approach z; pads about 22 x 38 mm, fingers open to 85 mm)."""
-    pos, rot = np.asarray(prop.pos), np.asarray(prop.rot)
-    centre, width, score = np.asarray(prop.centre), np.asarray(prop.width), np.asarray(prop.score)
-    cloud = np.asarray(prop.cloud) + centre[:, None]  # (N, C, 3) world
-    cm = np.asarray(prop.cloud_mask)
-    local = np.einsum("nkji,nkcj->nkci", rot, cloud[:, None] - pos[:, :, None])  # grasp frame
-    x, y, z = local[..., 0], local[..., 1], local[..., 2]
-    seen = cm[:, None, :]
-    pads = (np.abs(x) < 0.011) & (np.abs(z) < 0.019)
-    between = seen & pads & (np.abs(y) < width[..., None] / 2)
-    paths = seen & pads & (np.abs(y) >= width[..., None] / 2) & (np.abs(y) < 0.055)
-    palm = seen & (np.abs(x) < 0.03) & (np.abs(y) < 0.05) & (z > -0.07) & (z < -0.025)
-    sc = np.where(np.asarray(prop.mask), score, -np.inf)
+    """(N, K, F) hand-made grasp features (``FEATURES``) of a batch of proposals: the
+    confidence, whether it is the start's highest, the width, the grasp's geometry against
+    its cloud (``dsac.networks.grasp_geometry``, what ``LoopConfig.grasp_geometry`` gives the
+    policy; the cloud should hold the region's surroundings, ``cloud_radius`` > 0) and the
+    start's candidate count."""
+    pos, centre = np.asarray(prop.pos), np.asarray(prop.centre)
+    geo = jax.vmap(grasp_geometry)(jnp.asarray(pos - centre[:, None]), jnp.asarray(prop.rot),
+                                   jnp.asarray(prop.width), jnp.asarray(prop.cloud),
+                                   jnp.asarray(prop.cloud_mask))
+    score, mask = np.asarray(prop.score), np.asarray(prop.mask)
+    sc = np.where(mask, score, -np.inf)
     top = sc == sc.max(1, keepdims=True)
-    rel = pos - centre[:, None]
-    count = np.broadcast_to(np.asarray(prop.mask).sum(1, keepdims=True), score.shape)
-    return np.stack([score, top, width, -rot[..., 2, 2], rel[..., 2],
-                     np.linalg.norm(rel[..., :2], axis=-1), np.log1p(between.sum(-1)),
-                     np.log1p(paths.sum(-1)), np.log1p(palm.sum(-1)), np.log1p(count)],
-                    -1).astype(np.float64)
+    count = np.broadcast_to(mask.sum(1, keepdims=True), score.shape)
+    return np.concatenate([np.stack([score, top, np.asarray(prop.width)], -1),
+                           np.asarray(geo), np.log1p(count)[..., None]], -1).astype(np.float64)
 
 
 def fit_logistic(X, y, l2: float = 1.0, iterations: int = 30):

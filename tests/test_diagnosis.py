@@ -146,6 +146,7 @@ def test_critic_probes_against_hand_counts():
                            cloud=pts[None], cloud_mask=np.ones((1, 4), bool),
                            mask=np.ones((1, 1), bool))
     f = dict(zip(fit.FEATURES, fit.grasp_features(prop)[0, 0]))
-    assert f["approach down"] == 1 and f["most confident"] == 1 and f["confidence"] == 0.7
+    assert f["approach down"] == 1 and f["most confident"] == 1
+    assert f["confidence"] == pytest.approx(0.7) and f["width"] == pytest.approx(0.04)
     for name in ("points between pads", "points in finger paths", "points at palm"):
-        assert f[name] == np.log1p(1), name
+        assert f[name] == pytest.approx(np.log1p(1)), name

@@ -189,6 +189,9 @@ def test_prior_free_parameters_act_as_the_network_without_prior():
     obs, _ = _bandit_batch(jax.random.PRNGKey(5), 1, 6, jnp.asarray(canonical_grasp_points()))
     one = [obs[k][0] for k in ("cloud", "cloud_mask", "grasp_pts", "grasp_feat", "mask")]
     shipped = load_policy(str(DEFAULT_POLICY), DSAC().actor_template())
+    # a network that also sees the grasp geometry (8 grasp scalars) is not this file's
+    with pytest.raises(ValueError, match=r"Dense_0.*needs float32\[\d+, 128\]"):
+        load_policy(str(DEFAULT_POLICY), DSAC().actor_template(8))
     without = {"params": {k: v for k, v in shipped["params"].items() if k != "confidence_prior"}}
     old_file = {"params": {**without["params"], "confidence_prior": jnp.float32(0.0)}}
     np.testing.assert_allclose(GraspNet(confidence_prior=3.0).apply(old_file, *one),

@@ -277,9 +277,11 @@ def test_eval_observes_as_the_policy_was_trained(tmp_path):
     assert policy_loop_config(str(policy)) == LoopConfig()  # no config.json: the defaults
     assert policy_loop_config("") == LoopConfig()
     (tmp_path / "config.json").write_text(json.dumps(
-        {"loop": {"cloud_points": 64, "cloud_radius": 0.05, "nbv": "random"}}))
+        {"loop": {"cloud_points": 64, "cloud_radius": 0.05, "grasp_geometry": True,
+                  "nbv": "random"}}))
     got = policy_loop_config(str(policy))
     assert (got.cloud_points, got.cloud_radius, got.nbv) == (64, 0.05, LoopConfig().nbv)
+    assert got.grasp_features == 8
     (tmp_path / "config.json").write_text(json.dumps({"loop": {"cloud_radius": 0.9}}))
     with pytest.raises(ValueError, match=r"config\.json.*cloud_radius=0\.9"):
         policy_loop_config(str(policy))

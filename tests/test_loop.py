@@ -43,16 +43,17 @@ def test_cloud_radius_adds_the_surroundings_of_the_region_and_nothing_farther():
 
     scenes = isolated_scenes(("block_red",), 1)
     own = ClosedLoop.build(build_world(scenes[0]), scenes)
-    wide = ClosedLoop(own.env, np.asarray(own.scores), LoopConfig(cloud_radius=0.06), own.grid,
-                      own.grasp)
+    wide = ClosedLoop(own.env, np.asarray(own.scores),
+                      LoopConfig(cloud_radius=0.06, grasp_geometry=True), own.grid, own.grasp)
 
     @jax.jit
     def clouds():
         state = own.env.reset_to(jax.random.PRNGKey(0), 0)
         key = jax.random.PRNGKey(1)
-        return own.propose(state, key), wide.propose(state, key)
+        a, b = own.propose(state, key), wide.propose(state, key)
+        return a, b, wide.policy_obs(jax.tree_util.tree_map(lambda x: x[None], b))
 
-    a, b = jax.device_get(clouds())
+    a, b, obs = jax.device_get(clouds())
     np.testing.assert_allclose(a.centre, b.centre)  # the same region, the same grasps
     np.testing.assert_array_equal(a.pos, b.pos)
     pa, pb = a.cloud[a.cloud_mask], b.cloud[b.cloud_mask]
@@ -62,3 +63,10 @@ def test_cloud_radius_adds_the_surroundings_of_the_region_and_nothing_farther():
     # The table around the block lies below the block's lowest seen points (its sides stop a few
     # mm above the table: the depth camera sees them at a grazing angle).
     assert pb[:, 2].min() < pa[:, 2].min() - 0.004, (pb[:, 2].min(), pa[:, 2].min())
+    # The geometry features (LoopConfig.grasp_geometry) sit between width and confidence; a
+    # valid grasp of the block holds block points between its pads.
+    feat = obs["grasp_feat"][0][b.mask]
+    assert feat.shape[-1] == wide.cfg.grasp_features == 8
+    np.testing.assert_array_equal(feat[:, 0], b.width[b.mask])
+    np.testing.assert_array_equal(feat[:, -1], b.score[b.mask])
+    assert np.all(feat[:, 4] > 0) and np.all(np.abs(feat[:, 1]) <= 1)

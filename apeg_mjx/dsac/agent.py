@@ -134,12 +134,14 @@ class DSAC:
         return AgentState(actor, critic, target, log_alpha, actor_opt, critic_opt, alpha_opt,
                           st.step + 1), info
 
-    def actor_template(self):
+    def actor_template(self, grasp_features: int = 2):
         """The actor parameters' shapes and dtypes (``jax.ShapeDtypeStruct`` leaves), without
         running or compiling the network: they do not depend on the point or candidate
-        counts, so a small example observation gives them."""
+        counts, so a small example observation gives them; they do on ``grasp_features``
+        (``LoopConfig.grasp_features``)."""
         example = {"cloud": jnp.zeros((64, 3)), "cloud_mask": jnp.ones(64, bool),
-                   "grasp_pts": jnp.zeros((4, 8, 3)), "grasp_feat": jnp.zeros((4, 2)),
+                   "grasp_pts": jnp.zeros((4, 8, 3)),
+                   "grasp_feat": jnp.zeros((4, grasp_features)),
                    "mask": jnp.ones(4, bool)}
         return jax.eval_shape(self.actor_net.init, jax.random.PRNGKey(0), *_inputs(example))
 

@@ -4,7 +4,9 @@ Inputs per state (shapes without the batch axis):
 - ``cloud`` (N, 3): the target region's local point cloud, world metres, centred by the caller
   (subtract the region centre); ``cloud_mask`` (N,) real points.
 - ``grasp_pts`` (K, P, 3): each grasp as P points ("grasp as points", GAP-RL), in the same
-  centred frame; ``grasp_feat`` (K, F): per-grasp scalars (width, confidence); ``mask`` (K,).
+  centred frame; ``grasp_feat`` (K, F): per-grasp scalars (width, with
+  ``LoopConfig.grasp_geometry`` the ``grasp_geometry`` features, and last the confidence);
+  ``mask`` (K,).
 
 Encoders: PointNet (shared per-point MLP, max pool) over each grasp's points; DGCNN (two
 EdgeConv layers on k nearest neighbours) over the cloud for local features and a max-pooled
@@ -36,6 +38,31 @@ def grasp_as_points(pos, rot, width, canonical):
     stretch = jnp.stack([jnp.ones_like(width), 0.5 + width / 0.085, jnp.ones_like(width)], -1)
     local = canonical[None] * stretch[:, None, :]
     return jnp.einsum("kij,kpj->kpi", rot, local) + pos[:, None, :]
+
+
+GEOMETRY_FEATURES = ("approach down", "height over centre", "distance to centre",
+                     "points between pads", "points in finger paths", "points at palm")
+
+
+def grasp_geometry(pos, rot, width, cloud, cloud_mask):
+    """(K, 6) per-grasp geometry (``GEOMETRY_FEATURES``) against the local cloud: how vertical
+    the approach is (1 = straight down), the pinch point's height over and horizontal distance
+    from the cloud's centre (m; ``pos`` and ``cloud`` in the same centred world frame), and
+    log(1 + count) of the cloud's points where the gripper goes, in the grasp frame (x, closing
+    y, approach z; pads about 22 x 38 mm): between the pads, in the open fingers' paths (out to
+    55 mm), at the palm (25-70 mm behind the pinch point). The counts see neighbours only
+    where the cloud holds them (``LoopConfig.cloud_radius`` > 0)."""
+    local = jnp.einsum("kji,kcj->kci", rot, cloud[None] - pos[:, None])
+    x, y, z = local[..., 0], local[..., 1], local[..., 2]
+    seen = cloud_mask[None]
+    pads = seen & (jnp.abs(x) < 0.011) & (jnp.abs(z) < 0.019)
+    inside = jnp.abs(y) < width[:, None] / 2
+    between = pads & inside
+    paths = pads & ~inside & (jnp.abs(y) < 0.055)
+    palm = seen & (jnp.abs(x) < 0.03) & (jnp.abs(y) < 0.05) & (z > -0.07) & (z < -0.025)
+    count = lambda m: jnp.log1p(jnp.sum(m, -1).astype(pos.dtype))  # noqa: E731
+    return jnp.stack([-rot[:, 2, 2], pos[:, 2], jnp.linalg.norm(pos[:, :2], axis=-1),
+                      count(between), count(paths), count(palm)], -1)
 
 
 class PointNet(nn.Module):
