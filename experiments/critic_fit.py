@@ -52,10 +52,12 @@ from grasp_headroom import ranking_auc, read_record, start_states  # noqa: E402
 console = reports.console()
 
 
-def labelled_starts(level: str, record: dict, radius: float, seed: int, points: int = 0):
+def labelled_starts(level: str, record: dict, radius: float, seed: int, points: int = 0,
+                    geometry: bool = False):
     """(policy observations (N, ...) as numpy, labels dict of (N, K) arrays, case (N,),
     proposals) of the headroom record's starts, the cloud as ``radius`` says (``points`` > 0:
-    that many cloud points instead of the loop's). Raises if the recomputed starts' valid
+    that many cloud points instead of the loop's), ``geometry``: the policy's input with
+    ``LoopConfig.grasp_geometry``. Raises if the recomputed starts' valid
     candidates are not the record's executed ones."""
     rounds = max(record["grasps"]["round"]) + 1
     runner = LevelRunner(load_cases(DEFAULT_CASES / level),
@@ -63,7 +65,7 @@ def labelled_starts(level: str, record: dict, radius: float, seed: int, points: 
                                     seed=seed))
     base = runner.loop
     loop = ClosedLoop(base.env, np.asarray(base.scores),
-                      dataclasses.replace(base.cfg, cloud_radius=radius,
+                      dataclasses.replace(base.cfg, cloud_radius=radius, grasp_geometry=geometry,
                                           cloud_points=points or base.cfg.cloud_points),
                       base.grid, base.grasp)
     _, case, prop = start_states(runner, rounds, seed, loop)
@@ -242,6 +244,8 @@ def main(argv=None):
     p.add_argument("--feature-radius", type=float, default=0.1, metavar="M",
                    help="the features' cloud radius")
     p.add_argument("--feature-points", type=int, default=1024, help="the features' cloud points")
+    p.add_argument("--grasp-geometry", action="store_true",
+                   help="the networks see LoopConfig.grasp_geometry's grasp features")
     p.add_argument("--skip-networks", action="store_true", help="only the feature fit")
     p.add_argument("--out", default="runs/critic_fit")
     args = p.parse_args(argv)
@@ -254,13 +258,15 @@ def main(argv=None):
     results, md = {}, []
     for level in args.levels:
         t = Table(title=f"{level}: fitted on the other folds' cases, scored on the held-out "
-                        f"fold's ({args.folds} folds by case)")
+                        f"fold's ({args.folds} folds by case)"
+                        + (", networks with the grasp geometry" if args.grasp_geometry else ""))
         for c in ("cloud radius m", "prior", "step", "train BCE", "held-out AUC lift",
                   "AUC target", "pick: target", "pick: lift"):
             t.add_column(c, justify="right")
         for radius in args.cloud_radius:
             t0 = time.perf_counter()
-            obs, lab, case, _ = labelled_starts(level, record[level], radius, args.seed)
+            obs, lab, case, _ = labelled_starts(level, record[level], radius, args.seed,
+                                                geometry=args.grasp_geometry)
             has = lab["valid"].any(1)
             fold = case_folds(case, has, args.folds)
             if radius == args.cloud_radius[0]:
@@ -293,7 +299,7 @@ def main(argv=None):
                     v = held[s][rows]
                     tl = np.mean([ls[max(s - 50, 0):s] for ls in train_loss]) if s else float("nan")
                     row = {"cloud_radius": radius, "prior": prior, "step": s,
-                           "train_bce": float(tl),
+                           "grasp_geometry": args.grasp_geometry, "train_bce": float(tl),
                            "auc_lift": ranking_auc(v, lab["lift"][rows], lab["valid"][rows]),
                            "auc_target": ranking_auc(v, lab["target"][rows], lab["valid"][rows]),
                            "pick": pick_rates(v, lab, rows)}
