@@ -40,7 +40,7 @@ from apeg_mjx.io_utils import (
     prepare_output,
 )
 from apeg_mjx.metrics import read_episodes, summarize, write_episodes
-from apeg_mjx.protocol import EvalConfig, LevelRunner, load_policy, policy_loop_config, run_level
+from apeg_mjx.protocol import EvalConfig, LevelRunner, load_policy, policy_configs, run_level
 from apeg_mjx.reports import console, figures, fmt_mean_std, table1_md, table2_md
 from apeg_mjx.sharding import DistConfig, agreed, initialize, is_main_process, make_mesh
 
@@ -60,8 +60,8 @@ def run(cfg: EvalConfig, progress: bool = True, actor_params=None,
     if actor_params is None and cfg.policy_path and "apeg" in cfg.methods:
         from apeg_mjx.dsac.agent import DSAC
 
-        load_policy(cfg.policy_path, DSAC().actor_template(
-            policy_loop_config(cfg.policy_path).grasp_features))
+        loop_cfg, dsac_cfg = policy_configs(cfg.policy_path)
+        load_policy(cfg.policy_path, DSAC(dsac_cfg).actor_template(loop_cfg.grasp_features))
     if cfg.record:
         check_writable_file(pathlib.Path(cfg.record), "--record")
     csv_path = out / "episodes.csv"

@@ -144,24 +144,28 @@ def load_policy(path: str, template):
     return params
 
 
-# LoopConfig fields that shape the actor's input
+# LoopConfig fields that shape the actor's input; DSACConfig fields that shape its network
 POLICY_OBSERVATION = ("cloud_points", "cloud_radius", "grasp_geometry")
+POLICY_NETWORK = ("feature_path", "encoder")
 
 
-def policy_loop_config(path: str):
-    """The ``LoopConfig`` a policy file was trained with, in what shapes its input
-    (``POLICY_OBSERVATION``: the local cloud's size and radius, the grasp features), read
-    from ``config.json`` beside it (train writes both into its OUT); defaults where there is
-    none (the shipped policy, no policy) or it names none. A bad value raises naming the file
-    and the field."""
+def policy_configs(path: str):
+    """(``LoopConfig``, ``DSACConfig``) a policy file was trained with, in what shapes its
+    input (``POLICY_OBSERVATION``: the local cloud's size and radius, the grasp features) and
+    its network (``POLICY_NETWORK``), read from ``config.json`` beside it (train writes both
+    into its OUT); defaults where there is none (the shipped policy, no policy) or it names
+    none. A bad value raises naming the file and the field."""
+    from apeg_mjx.dsac.agent import DSACConfig
     from apeg_mjx.loop import LoopConfig
 
     config = pathlib.Path(path).parent / "config.json" if path else None
     if config is None or not config.is_file():
-        return LoopConfig()
+        return LoopConfig(), DSACConfig()
     try:
-        loop = json.loads(config.read_text()).get("loop", {})
-        return LoopConfig(**{k: loop[k] for k in POLICY_OBSERVATION if k in loop})
+        saved = json.loads(config.read_text())
+        loop, dsac = saved.get("loop", {}), saved.get("dsac", {})
+        return (LoopConfig(**{k: loop[k] for k in POLICY_OBSERVATION if k in loop}),
+                DSACConfig(**{k: dsac[k] for k in POLICY_NETWORK if k in dsac}))
     except (ValueError, TypeError, AttributeError) as e:
         raise ValueError(f"{config} (the training config beside policy {path}): {e}") from e
 
@@ -199,10 +203,10 @@ class LevelRunner:
         episodes = cfg.num_rounds * len(cfg.methods) * len(scenes)
         # Episodes run at once (a multiple of the device count); more run batch after batch.
         self.batch_size = -(-min(episodes, cfg.max_batch) // n_dev) * n_dev
+        loop_cfg, dsac_cfg = policy_configs(cfg.policy_path if "apeg" in cfg.methods else "")
         self.loop = ClosedLoop.build(world, scenes, EnvConfig(
-            impl=cfg.impl, threads=cfg.threads, warp_envs=self.batch_size),
-            policy_loop_config(cfg.policy_path if "apeg" in cfg.methods else ""))
-        self.agent = DSAC()
+            impl=cfg.impl, threads=cfg.threads, warp_envs=self.batch_size), loop_cfg)
+        self.agent = DSAC(dsac_cfg)
         self.scan = jnp.asarray(scan_views(np.asarray(self.loop.view_pos), self.loop.start_view))
         self.max_attempts = max(len(scenes[0].object_names) // 2, 1)
         self.actor = actor_params

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import json
 import pathlib
 import sys
@@ -47,7 +48,7 @@ from apeg_mjx.metrics import paired_difference
 from apeg_mjx.protocol import EvalConfig, LevelRunner
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-from grasp_headroom import ranking_auc, read_record, start_states  # noqa: E402
+from grasp_headroom import ranking_auc, read_record, recorded_outcomes, start_states  # noqa: E402
 
 console = reports.console()
 
@@ -70,16 +71,10 @@ def labelled_starts(level: str, record: dict, radius: float, seed: int, points: 
                       base.grid, base.grasp)
     _, case, prop = start_states(runner, rounds, seed, loop)
     mask = np.asarray(prop.mask)
-    g = record["grasps"]
-    executed = np.zeros_like(mask)
-    executed[g["state"], g["candidate"]] = True
-    if not np.array_equal(executed, mask):
-        raise RuntimeError(f"{level}: the recomputed starts' candidates differ from the headroom "
-                           f"record's in {int((executed != mask).any(1).sum())} of {len(mask)} "
-                           "starts (another commit or seed made the record)")
+    state, cand, outcome, hit = recorded_outcomes(level, record, prop)
     lift, target = np.zeros(mask.shape, bool), np.zeros(mask.shape, bool)
-    lift[g["state"], g["candidate"]] = np.asarray(g["outcome"]) == SUCCESS
-    target[g["state"], g["candidate"]] = g["target"]
+    lift[state, cand] = outcome == SUCCESS
+    target[state, cand] = hit
     obs = jax.device_get(jax.jit(loop.policy_obs)(prop))
     return ({k: np.asarray(obs[k]) for k in OBS_KEYS},
             {"lift": lift, "target": target, "valid": mask, "score": np.asarray(prop.score)},
@@ -123,10 +118,13 @@ def fit_logistic(X, y, l2: float = 1.0, iterations: int = 30):
     return lambda Z: np.concatenate([(Z - mu) / sd, np.ones((len(Z), 1))], 1) @ w, w / np.r_[sd, 1]
 
 
-def fit_fold(obs, y, valid, train, test, prior: float, steps, batch: int, lr: float, seed: int):
+def fit_fold(obs, y, valid, train, test, prior: float, steps, batch: int, lr: float, seed: int,
+             path: float = 0.0, encoder: bool = True):
     """Held-out logits (len(test), K) at each of ``steps`` of a BCE fit on the ``train``
-    starts (minibatches of ``batch`` starts, Adam)."""
-    net = GraspNet(confidence_prior=prior if prior > 0 else None)
+    starts (minibatches of ``batch`` starts, Adam) of ``GraspNet`` with the given confidence
+    ``prior``, ``feature_path`` gain and ``encoder``."""
+    net = GraspNet(confidence_prior=prior if prior > 0 else None, feature_path=path,
+                   encoder=encoder)
     rng = jax.random.PRNGKey(seed)
     params = net.init(rng, *(obs[k][0] for k in OBS_KEYS))
     opt = optax.adamw(lr, weight_decay=1e-4)
@@ -191,8 +189,9 @@ def feature_fit(level, record, args, t):
            "pick": pick_rates(held[rows], lab, rows),
            "minus_confidence": pick_vs_confidence(held[rows], lab, rows, case, level),
            "weights_per_unit": dict(zip(FEATURES + ("bias",), weights.tolist()))}
-    t.add_row(f"features ({args.feature_radius:g})", "", "", "", f"{row['auc_lift']:.3f}",
-              f"{row['auc_target']:.3f}", f"{row['pick'][0]:.3f}", f"{row['pick'][1]:.3f}")
+    t.add_row(f"features ({args.feature_radius:g})", "", "", "", "", f"{row['auc_lift']:.3f}",
+              f"{row['auc_target']:.3f}", f"{row['pick'][0]:.3f}", f"{row['pick'][1]:.3f}",
+              paired(row))
     d = row["minus_confidence"]
     console.print(f"{level}: feature fit - confidence pick, first grasp: target "
                   f"{d['target'][0]:+.3f} [{d['target'][1]:+.3f}, {d['target'][2]:+.3f}], lift "
@@ -216,6 +215,13 @@ def pick_vs_confidence(values, lab, rows, case, level: str) -> dict:
                 for r, kk in zip(rows, k[i])]
     d = paired_difference(out, "fit", "confidence", level)
     return {"target": d["TSR"], "lift": d["GSR"], "pairs": d["pairs"], "cases": d["clusters"]}
+
+
+def paired(row) -> str:
+    """'difference [low, high]' of a fit's first-grasp target success over the confidence
+    pick's, where the row has it."""
+    d = row.get("minus_confidence")
+    return "{:+.3f} [{:+.3f}, {:+.3f}]".format(*d["target"]) if d else ""
 
 
 def pick_rates(values, lab, rows):
@@ -246,6 +252,11 @@ def main(argv=None):
     p.add_argument("--feature-points", type=int, default=1024, help="the features' cloud points")
     p.add_argument("--grasp-geometry", action="store_true",
                    help="the networks see LoopConfig.grasp_geometry's grasp features")
+    p.add_argument("--feature-path", type=float, nargs="+", default=[0.0], metavar="GAIN",
+                   help="GraspNet.feature_path: a linear path from the grasp features to the "
+                        "output with this gain (0 = none)")
+    p.add_argument("--no-encoder", action="store_true",
+                   help="GraspNet.encoder=False: only the feature path and the prior")
     p.add_argument("--skip-networks", action="store_true", help="only the feature fit")
     p.add_argument("--out", default="runs/critic_fit")
     args = p.parse_args(argv)
@@ -259,9 +270,10 @@ def main(argv=None):
     for level in args.levels:
         t = Table(title=f"{level}: fitted on the other folds' cases, scored on the held-out "
                         f"fold's ({args.folds} folds by case)"
-                        + (", networks with the grasp geometry" if args.grasp_geometry else ""))
-        for c in ("cloud radius m", "prior", "step", "train BCE", "held-out AUC lift",
-                  "AUC target", "pick: target", "pick: lift"):
+                        + (", networks with the grasp geometry" if args.grasp_geometry else "")
+                        + (", no encoder" if args.no_encoder else ""))
+        for c in ("cloud radius m", "prior", "path", "step", "train BCE", "held-out AUC lift",
+                  "AUC target", "pick: target", "pick: lift", "target - confidence pick"):
             t.add_column(c, justify="right")
         for radius in args.cloud_radius:
             t0 = time.perf_counter()
@@ -281,16 +293,17 @@ def main(argv=None):
                        "oracle_lift": float((lab["lift"] | lab["target"])[rows].any(1).mean()),
                        "starts": int(has.sum()), "candidates": int(lab["valid"].sum())}
                 results[level] = {"reference": ref, "fits": []}
-                t.add_row("confidence", "", "", "", f"{ref['confidence_auc_lift']:.3f}",
+                t.add_row("confidence", "", "", "", "", f"{ref['confidence_auc_lift']:.3f}",
                           f"{ref['confidence_auc_target']:.3f}",
                           f"{ref['confidence_pick'][0]:.3f}", f"{ref['confidence_pick'][1]:.3f}")
-            for prior in args.prior:
+            for prior, path in itertools.product(args.prior, args.feature_path):
                 held = {s: np.zeros(lab["valid"].shape, np.float32) for s in steps}
                 train_loss = []
                 for f in range(args.folds):
                     tr, te = np.nonzero(has & (fold != f))[0], np.nonzero(has & (fold == f))[0]
                     vals, losses = fit_fold(obs, lab["lift"], lab["valid"], tr, te, prior, steps,
-                                            args.batch, args.lr, seed=f)
+                                            args.batch, args.lr, seed=f, path=path,
+                                            encoder=not args.no_encoder)
                     for s in steps:
                         held[s][te] = vals[s]
                     train_loss.append(losses)
@@ -299,14 +312,16 @@ def main(argv=None):
                     v = held[s][rows]
                     tl = np.mean([ls[max(s - 50, 0):s] for ls in train_loss]) if s else float("nan")
                     row = {"cloud_radius": radius, "prior": prior, "step": s,
+                           "feature_path": path, "encoder": not args.no_encoder,
                            "grasp_geometry": args.grasp_geometry, "train_bce": float(tl),
                            "auc_lift": ranking_auc(v, lab["lift"][rows], lab["valid"][rows]),
                            "auc_target": ranking_auc(v, lab["target"][rows], lab["valid"][rows]),
-                           "pick": pick_rates(v, lab, rows)}
+                           "pick": pick_rates(v, lab, rows),
+                           "minus_confidence": pick_vs_confidence(v, lab, rows, case, level)}
                     results[level]["fits"].append(row)
-                    t.add_row(f"{radius:g}", f"{prior:g}", str(s), f"{tl:.3f}",
+                    t.add_row(f"{radius:g}", f"{prior:g}", f"{path:g}", str(s), f"{tl:.3f}",
                               f"{row['auc_lift']:.3f}", f"{row['auc_target']:.3f}",
-                              f"{row['pick'][0]:.3f}", f"{row['pick'][1]:.3f}")
+                              f"{row['pick'][0]:.3f}", f"{row['pick'][1]:.3f}", paired(row))
             console.log(f"{level} radius {radius:g}: {time.perf_counter() - t0:.0f} s")
             atomic_write_text(out / "critic_fit.json",
                               json.dumps(results, indent=1, default=float) + "\n")
@@ -319,18 +334,21 @@ def main(argv=None):
                      f"{ref['oracle_target']:.3f}, lift {ref['oracle_lift']:.3f}")
         console.print(t)
         md += [f"## {level}", "", t.caption, "",
-               "| cloud radius m | prior | step | train BCE | AUC lift | AUC target | pick: target"
-               " | pick: lift |", "|---|---|---|---|---|---|---|---|",
-               f"| confidence | | | | {ref['confidence_auc_lift']:.3f} | "
+               "| cloud radius m | prior | path | step | train BCE | AUC lift | AUC target |"
+               " pick: target | pick: lift | target - confidence pick |",
+               "|---|---|---|---|---|---|---|---|---|---|",
+               f"| confidence | | | | | {ref['confidence_auc_lift']:.3f} | "
                f"{ref['confidence_auc_target']:.3f} | {ref['confidence_pick'][0]:.3f} | "
-               f"{ref['confidence_pick'][1]:.3f} |"]
-        md += [f"| {r['cloud_radius']:g} | {r['prior']:g} | {r['step']} | {r['train_bce']:.3f} | "
+               f"{ref['confidence_pick'][1]:.3f} | |"]
+        md += [f"| {r['cloud_radius']:g} | {r['prior']:g} | {r.get('feature_path', 0):g} | "
+               f"{r['step']} | {r['train_bce']:.3f} | "
                f"{r['auc_lift']:.3f} | {r['auc_target']:.3f} | {r['pick'][0]:.3f} | "
-               f"{r['pick'][1]:.3f} |" for r in results[level]["fits"]]
+               f"{r['pick'][1]:.3f} | {paired(r)} |" for r in results[level]["fits"]]
         if args.features:
             r = results[level]["features"]
-            md += [f"| features ({args.feature_radius:g} m, logistic) | | | | {r['auc_lift']:.3f} "
-                   f"| {r['auc_target']:.3f} | {r['pick'][0]:.3f} | {r['pick'][1]:.3f} |", "",
+            md += [f"| features ({args.feature_radius:g} m, logistic) | | | | | "
+                   f"{r['auc_lift']:.3f} | {r['auc_target']:.3f} | {r['pick'][0]:.3f} | "
+                   f"{r['pick'][1]:.3f} | {paired(r)} |", "",
                    "Feature fit - confidence pick (paired, bootstrap over cases): target "
                    "{:+.3f} [{:+.3f}, {:+.3f}], lift {:+.3f} [{:+.3f}, {:+.3f}]".format(
                        *r["minus_confidence"]["target"], *r["minus_confidence"]["lift"]), "",

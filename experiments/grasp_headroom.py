@@ -81,11 +81,33 @@ def read_record(path: str, levels) -> dict:
     try:
         record = json.loads(pathlib.Path(path).read_text())
     except (OSError, ValueError) as e:
-        raise SystemExit(f"--headroom {path}: not a readable grasp_headroom.json ({e})") from e
+        raise SystemExit(f"{path}: not a readable grasp_headroom.json ({e})") from e
     missing = [lv for lv in levels if lv not in record]
     if missing:
         raise SystemExit(f"--levels {missing}: not in {path} (it has {sorted(record)})")
     return record
+
+
+def recorded_outcomes(level: str, record: dict, prop):
+    """(state (G,), candidate (G,), outcome (G,), target lifted (G,)) of one level's record
+    (``read_record``'s), in ``execute_all``'s order; raises if its executed candidates are not
+    exactly the valid candidates of ``prop`` (the record was made by another commit, seed or
+    round count, so its outcomes are not these starts')."""
+    g = record["grasps"]
+    mask = np.asarray(prop.mask)
+    executed = np.zeros_like(mask)
+    state, cand = np.asarray(g["state"], int), np.asarray(g["candidate"], int)
+    if state.size and (state.max() >= len(mask) or cand.max() >= mask.shape[1]):
+        raise RuntimeError(f"{level}: the record's grasps index starts beyond these "
+                           f"{len(mask)} (is --rounds the record's?)")
+    executed[state, cand] = True
+    if not np.array_equal(executed, mask):
+        raise RuntimeError(f"{level}: the recomputed starts' candidates differ from the headroom "
+                           f"record's in {int((executed != mask).any(1).sum())} of {len(mask)} "
+                           "starts (another commit, seed or --rounds made the record)")
+    order = np.lexsort((cand, state))
+    return (state[order], cand[order], np.asarray(g["outcome"], np.int32)[order],
+            np.asarray(g["target"], bool)[order])
 
 
 def execute_all(runner: LevelRunner, case, prop, offset=None):
@@ -194,8 +216,12 @@ def main(argv=None):
     p.add_argument("--policy", default="shipped", help="a policy.msgpack or 'shipped'")
     p.add_argument("--threads", type=int, default=0, help="c backend threads (0 = all)")
     p.add_argument("--seed", type=int, default=0, help="eval's noise seed")
+    p.add_argument("--outcomes", metavar="JSON",
+                   help="a grasp_headroom.json of the same starts (commit, seed, rounds): its "
+                        "outcomes are reused instead of executing every candidate again")
     p.add_argument("--out", default="runs/grasp_headroom")
     args = p.parse_args(argv)
+    record = read_record(args.outcomes, args.levels) if args.outcomes else None
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results, md = {}, []
@@ -208,7 +234,9 @@ def main(argv=None):
         template = runner._actor_template(prop)
         actor = load_policy(cfg.policy_path, template)
         pol, conf, logits = choices(runner, actor, prop)
-        state, cand, outcome, target = execute_all(runner, case, prop)
+        state, cand, outcome, target = (
+            recorded_outcomes(level, record[level], prop) if record
+            else execute_all(runner, case, prop))
         res = score(level, rnd, case, prop, pol, conf, logits, state, cand, outcome, target)
         res["seconds"] = time.perf_counter() - t0
         res["grasps"] = {"state": state.tolist(), "candidate": cand.tolist(),

@@ -150,3 +150,15 @@ def test_critic_probes_against_hand_counts():
     assert f["confidence"] == pytest.approx(0.7) and f["width"] == pytest.approx(0.04)
     for name in ("points between pads", "points in finger paths", "points at palm"):
         assert f[name] == pytest.approx(np.log1p(1)), name
+    # A record's outcomes reused for the same starts come back in execute_all's order; a
+    # record of other starts (another candidate set) is refused.
+    head = _load_script("grasp_headroom")
+    starts = SimpleNamespace(mask=np.array([[True, True, False], [False, True, True]]))
+    record = {"grasps": {"state": [1, 0, 1, 0], "candidate": [2, 1, 1, 0],
+                         "outcome": [3, 1, 0, 2], "target": [True, False, False, True]}}
+    state, cand, outcome, target = head.recorded_outcomes("moderate", record, starts)
+    assert state.tolist() == [0, 0, 1, 1] and cand.tolist() == [0, 1, 1, 2]
+    assert outcome.tolist() == [2, 1, 0, 3] and target.tolist() == [True, False, False, True]
+    starts.mask[0, 2] = True
+    with pytest.raises(RuntimeError, match="differ from the headroom record's in 1 of 2"):
+        head.recorded_outcomes("moderate", record, starts)

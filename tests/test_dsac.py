@@ -196,3 +196,53 @@ def test_prior_free_parameters_act_as_the_network_without_prior():
     old_file = {"params": {**without["params"], "confidence_prior": jnp.float32(0.0)}}
     np.testing.assert_allclose(GraspNet(confidence_prior=3.0).apply(old_file, *one),
                                GraspNet().apply(without, *one), rtol=1e-5, atol=1e-6)
+
+
+def test_feature_path_starts_at_the_prior_and_learns_a_linear_ranking():
+    """``standardise_features`` against numpy on masked states; a network with the feature
+    path starts as the confidence pick (with or without the encoder); without the encoder its
+    output does not depend on the cloud, and fitted by cross-entropy it learns the bandit whose
+    confidence points at the worst grasp."""
+    import optax
+
+    from apeg_mjx.dsac.networks import GraspNet, canonical_grasp_points, standardise_features
+
+    rng = np.random.default_rng(1)
+    feat, mask = rng.normal(size=(7, 3)) * [0.01, 3.0, 1.0], rng.random(7) < 0.7
+    mask[:2] = True
+    valid = feat[mask]
+    want = np.where(mask[:, None], (feat - valid.mean(0)) / (valid.std(0) + 1e-3), 0.0)
+    np.testing.assert_allclose(standardise_features(jnp.asarray(feat), jnp.asarray(mask)), want,
+                               rtol=1e-4, atol=1e-5)
+
+    B, K = 32, 6
+    canonical = jnp.asarray(canonical_grasp_points())
+    obs, p = _bandit_batch(jax.random.PRNGKey(4), B, K, canonical)
+    inputs = [obs[k] for k in ("cloud", "cloud_mask", "grasp_pts", "grasp_feat", "mask")]
+    conf = obs["grasp_feat"][..., -1]
+    for encoder in (True, False):
+        net = GraspNet(confidence_prior=7.0, feature_path=10.0, encoder=encoder)
+        params = net.init(jax.random.PRNGKey(0), *(x[0] for x in inputs))
+        out = jax.vmap(lambda *x: net.apply(params, *x))(*inputs)
+        np.testing.assert_allclose(out, 7.0 * conf, rtol=1e-5, atol=1e-5)
+    apply = jax.vmap(lambda prm, *x: net.apply(prm, *x), in_axes=(None, 0, 0, 0, 0, 0))
+    moved = [inputs[0] + 0.05] + inputs[1:]
+    opt = optax.adam(1e-2)
+
+    @jax.jit
+    def step(prm, s, rng):
+        o, q = _bandit_batch(rng, B, K, canonical)
+        x = [o[k] for k in ("cloud", "cloud_mask", "grasp_pts", "grasp_feat", "mask")]
+        y = (jax.random.uniform(rng, q.shape) < q).astype(jnp.float32)
+        loss = lambda prm: jnp.mean(optax.sigmoid_binary_cross_entropy(apply(prm, *x), y))  # noqa: E731
+        upd, s = opt.update(jax.grad(loss)(prm), s, prm)
+        return optax.apply_updates(prm, upd), s
+
+    s = opt.init(params)
+    for k in range(200):
+        params, s = step(params, s, jax.random.PRNGKey(100 + k))
+    np.testing.assert_allclose(apply(params, *inputs), apply(params, *moved), rtol=1e-6)
+    test_obs, p = _bandit_batch(jax.random.PRNGKey(99), 256, K, canonical)
+    x = [test_obs[k] for k in ("cloud", "cloud_mask", "grasp_pts", "grasp_feat", "mask")]
+    pick = jnp.argmax(apply(params, *x), -1)
+    assert float(jnp.mean(pick == jnp.argmax(p, -1))) > 0.9  # the confidence pick: ~0

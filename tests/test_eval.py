@@ -266,22 +266,31 @@ def test_an_evaluation_killed_at_random_moments_ends_with_the_same_episodes(quic
 
 
 def test_eval_observes_as_the_policy_was_trained(tmp_path):
-    """The actor's input settings (local cloud size and radius) come from train's config.json
-    beside the policy; eval's own choices (the view rule) do not; a bad value names the file."""
+    """The actor's input settings (local cloud size and radius, grasp features) and network
+    (feature path, encoder) come from train's config.json beside the policy; eval's own
+    choices (the view rule) and the training-only SAC settings do not; a bad value names the
+    file."""
     import json
 
+    from apeg_mjx.dsac.agent import DSACConfig
     from apeg_mjx.loop import LoopConfig
-    from apeg_mjx.protocol import policy_loop_config
+    from apeg_mjx.protocol import policy_configs
 
     policy = tmp_path / "policy.msgpack"
-    assert policy_loop_config(str(policy)) == LoopConfig()  # no config.json: the defaults
-    assert policy_loop_config("") == LoopConfig()
+    defaults = (LoopConfig(), DSACConfig())
+    assert policy_configs(str(policy)) == defaults  # no config.json: the defaults
+    assert policy_configs("") == defaults
     (tmp_path / "config.json").write_text(json.dumps(
         {"loop": {"cloud_points": 64, "cloud_radius": 0.05, "grasp_geometry": True,
-                  "nbv": "random"}}))
-    got = policy_loop_config(str(policy))
+                  "nbv": "random"},
+         "dsac": {"feature_path": 10.0, "encoder": False, "gamma": 0.5}}))
+    got, net = policy_configs(str(policy))
     assert (got.cloud_points, got.cloud_radius, got.nbv) == (64, 0.05, LoopConfig().nbv)
     assert got.grasp_features == 8
+    assert (net.feature_path, net.encoder, net.gamma) == (10.0, False, DSACConfig().gamma)
     (tmp_path / "config.json").write_text(json.dumps({"loop": {"cloud_radius": 0.9}}))
     with pytest.raises(ValueError, match=r"config\.json.*cloud_radius=0\.9"):
-        policy_loop_config(str(policy))
+        policy_configs(str(policy))
+    (tmp_path / "config.json").write_text(json.dumps({"dsac": {"encoder": False}}))
+    with pytest.raises(ValueError, match=r"config\.json.*encoder=False.*feature-path"):
+        policy_configs(str(policy))

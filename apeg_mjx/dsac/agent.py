@@ -34,6 +34,11 @@ class DSACConfig:
     confidence_prior: float = field(10.0, "the prior policy softmax(w x confidence) that SAC "
                                     "regularises toward, and the actor's starting point "
                                     "(0: uniform, the paper's entropy bonus)")
+    feature_path: float = field(0.0, "gain of a linear path from the state-standardised grasp "
+                                "features to the actor's and critics' outputs "
+                                "(networks.standardise_features; 0: none)")
+    encoder: bool = field(True, "the point-cloud encoders and transformer; off: actor and "
+                          "critics linear in the grasp features (needs --feature-path)")
 
     def __post_init__(self):
         check_range("DSACConfig.gamma", self.gamma, 0.0, 1.0)
@@ -42,6 +47,10 @@ class DSACConfig:
         check_range("DSACConfig.init_alpha", self.init_alpha, 1e-4, 10.0)
         check_range("DSACConfig.target_entropy_ratio", self.target_entropy_ratio, 0.0, 1.0)
         check_range("DSACConfig.confidence_prior", self.confidence_prior, 0.0, 1000.0)
+        check_range("DSACConfig.feature_path", self.feature_path, 0.0, 1000.0)
+        if not self.encoder and self.feature_path == 0:
+            raise ValueError("DSACConfig.encoder=False (--no-encoder) leaves the networks no "
+                             "input but the confidence: set feature_path > 0 (--feature-path)")
 
 
 @struct.dataclass
@@ -65,8 +74,9 @@ class DSAC:
 
     def __init__(self, cfg: DSACConfig = DSACConfig()):
         self.cfg = cfg
-        self.actor_net = GraspNet(confidence_prior=cfg.confidence_prior)
-        self.critic_net = TwinQ()
+        self.actor_net = GraspNet(confidence_prior=cfg.confidence_prior,
+                                  feature_path=cfg.feature_path, encoder=cfg.encoder)
+        self.critic_net = TwinQ(feature_path=cfg.feature_path, encoder=cfg.encoder)
         self.opt = optax.adam(cfg.learning_rate)
 
     def prior_logits(self, obs):

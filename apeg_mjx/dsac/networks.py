@@ -65,6 +65,17 @@ def grasp_geometry(pos, rot, width, cloud, cloud_mask):
                       count(between), count(paths), count(palm)], -1)
 
 
+def standardise_features(grasp_feat, mask):
+    """(K, F) each grasp feature minus its mean over one state's valid candidates, over their
+    standard deviation (+1e-3): unit-free, so one learning rate suits metres, counts and
+    scores, and only differences between a state's candidates remain."""
+    m = mask[:, None].astype(grasp_feat.dtype)
+    n = jnp.maximum(jnp.sum(m), 1.0)
+    mean = jnp.sum(grasp_feat * m, 0) / n
+    sd = jnp.sqrt(jnp.sum(((grasp_feat - mean) * m) ** 2, 0) / n)
+    return jnp.where(mask[:, None], (grasp_feat - mean) / (sd + 1e-3), 0.0)
+
+
 class PointNet(nn.Module):
     features: tuple[int, ...] = (64, 128)
 
@@ -113,15 +124,33 @@ class GraspNet(nn.Module):
     generator's confidence: ``head(token_k) + w * grasp_feat[k, -1]``, the last layer of the head
     starting at zero and ``w`` a parameter (``params["confidence_prior"]``, starting at the given
     value), so an untrained actor ranks candidates as the confidence pick does and training
-    moves it from there."""
+    moves it from there.
+
+    With ``feature_path`` > 0, a linear path from the state-standardised grasp features
+    (``standardise_features``) is added to the output, starting at zero; the value is its gain,
+    a learning-rate multiplier of the path under Adam. It is the low-capacity route that a
+    logistic regression on these features shows to carry to unseen arrangements, where the
+    encoder alone memorises its training cases. ``encoder=False`` leaves only that path and the
+    prior (a linear policy over the grasp features)."""
 
     width: int = 128
     layers: int = 2
     heads: int = 4
     confidence_prior: float | None = None
+    feature_path: float = 0.0
+    encoder: bool = True
 
     @nn.compact
     def __call__(self, cloud, cloud_mask, grasp_pts, grasp_feat, mask):
+        path = 0.0
+        if self.feature_path > 0:
+            z = standardise_features(grasp_feat, mask)
+            path = self.feature_path * nn.Dense(1, kernel_init=nn.initializers.zeros,
+                                                name="feature_path")(z)[:, 0]
+        if not self.encoder:
+            w = self.param("confidence_prior", nn.initializers.constant(
+                self.confidence_prior or 0.0), ())
+            return path + w * grasp_feat[:, -1]
         local, glob = DGCNN()(cloud, cloud_mask)
         g = PointNet()(grasp_pts)  # (K, F)
         centres = jnp.mean(grasp_pts, axis=1)
@@ -137,17 +166,22 @@ class GraspNet(nn.Module):
             y = nn.LayerNorm()(x)
             x = x + nn.Dense(self.width)(nn.relu(nn.Dense(2 * self.width)(y)))
         if self.confidence_prior is None:
-            return nn.Dense(1)(nn.relu(nn.Dense(self.width)(x)))[:, 0]
+            return nn.Dense(1)(nn.relu(nn.Dense(self.width)(x)))[:, 0] + path
         # the output layer is created before the hidden one, as above: the same names
         out = nn.Dense(1, kernel_init=nn.initializers.zeros)
         residual = out(nn.relu(nn.Dense(self.width)(x)))[:, 0]
         w = self.param("confidence_prior", nn.initializers.constant(self.confidence_prior), ())
-        return residual + w * grasp_feat[:, -1]
+        return residual + w * grasp_feat[:, -1] + path
 
 
 class TwinQ(nn.Module):
-    """Two independent Q networks: (q1, q2), each (K,)."""
+    """Two independent Q networks: (q1, q2), each (K,); ``feature_path`` and ``encoder`` as
+    ``GraspNet``'s."""
+
+    feature_path: float = 0.0
+    encoder: bool = True
 
     @nn.compact
     def __call__(self, *inputs):
-        return GraspNet(name="q1")(*inputs), GraspNet(name="q2")(*inputs)
+        net = dict(feature_path=self.feature_path, encoder=self.encoder)
+        return GraspNet(name="q1", **net)(*inputs), GraspNet(name="q2", **net)(*inputs)
