@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from apeg_mjx.dsac import losses
+from apeg_mjx.dsac.agent import OBS_KEYS
 
 
 def _np_log_softmax(x, m):
@@ -128,7 +129,7 @@ def _bandit_batch(rng, B, K, canonical):
 def test_untrained_actor_is_the_confidence_pick():
     """With the confidence prior, a fresh actor's logits are w * confidence exactly (its
     learned residual starts at zero), so its argmax is the most confident candidate."""
-    from apeg_mjx.dsac.agent import DSAC, OBS_KEYS, DSACConfig
+    from apeg_mjx.dsac.agent import DSAC, DSACConfig
     from apeg_mjx.dsac.networks import canonical_grasp_points
 
     obs, _ = _bandit_batch(jax.random.PRNGKey(3), 16, 6, jnp.asarray(canonical_grasp_points()))
@@ -187,7 +188,7 @@ def test_prior_free_parameters_act_as_the_network_without_prior():
     from apeg_mjx.protocol import DEFAULT_POLICY, load_policy
 
     obs, _ = _bandit_batch(jax.random.PRNGKey(5), 1, 6, jnp.asarray(canonical_grasp_points()))
-    one = [obs[k][0] for k in ("cloud", "cloud_mask", "grasp_pts", "grasp_feat", "mask")]
+    one = [obs[k][0] for k in OBS_KEYS]
     shipped = load_policy(str(DEFAULT_POLICY), DSAC().actor_template())
     # a network that also sees the grasp geometry (8 grasp scalars) is not this file's
     with pytest.raises(ValueError, match=r"Dense_0.*needs float32\[\d+, 128\]"):
@@ -218,7 +219,7 @@ def test_feature_path_starts_at_the_prior_and_learns_a_linear_ranking():
     B, K = 32, 6
     canonical = jnp.asarray(canonical_grasp_points())
     obs, p = _bandit_batch(jax.random.PRNGKey(4), B, K, canonical)
-    inputs = [obs[k] for k in ("cloud", "cloud_mask", "grasp_pts", "grasp_feat", "mask")]
+    inputs = [obs[k] for k in OBS_KEYS]
     conf = obs["grasp_feat"][..., -1]
     for encoder in (True, False):
         net = GraspNet(confidence_prior=7.0, feature_path=10.0, encoder=encoder)
@@ -232,7 +233,7 @@ def test_feature_path_starts_at_the_prior_and_learns_a_linear_ranking():
     @jax.jit
     def step(prm, s, rng):
         o, q = _bandit_batch(rng, B, K, canonical)
-        x = [o[k] for k in ("cloud", "cloud_mask", "grasp_pts", "grasp_feat", "mask")]
+        x = [o[k] for k in OBS_KEYS]
         y = (jax.random.uniform(rng, q.shape) < q).astype(jnp.float32)
         loss = lambda prm: jnp.mean(optax.sigmoid_binary_cross_entropy(apply(prm, *x), y))  # noqa: E731
         upd, s = opt.update(jax.grad(loss)(prm), s, prm)
@@ -243,6 +244,6 @@ def test_feature_path_starts_at_the_prior_and_learns_a_linear_ranking():
         params, s = step(params, s, jax.random.PRNGKey(100 + k))
     np.testing.assert_allclose(apply(params, *inputs), apply(params, *moved), rtol=1e-6)
     test_obs, p = _bandit_batch(jax.random.PRNGKey(99), 256, K, canonical)
-    x = [test_obs[k] for k in ("cloud", "cloud_mask", "grasp_pts", "grasp_feat", "mask")]
+    x = [test_obs[k] for k in OBS_KEYS]
     pick = jnp.argmax(apply(params, *x), -1)
     assert float(jnp.mean(pick == jnp.argmax(p, -1))) > 0.9  # the confidence pick: ~0
