@@ -1,7 +1,6 @@
-# The GPU host calls (the device tool): ../shared/device/wheels.sh fills .whl; the first call carries .whl
-# (and the first part of the warp-lang wheel, .warpa/part); later calls on the warm machine reuse /tmp/site.
-# Sourced at the start of every device call: mujoco from .whl (first call) or the warm machine's
-# /tmp/site (later calls), warp-lang parts gathered under /tmp/warp-parts.
+# Sourced at the start of every GPU-host call (the device tool). The first call carries .whl
+# (../shared/device/wheels.sh) and installs it to /tmp/site; later calls on the warm machine reuse
+# it. Carried parts of the warp-lang wheel (.warpa/part ...) are gathered under /tmp/warp-parts.
 set -o pipefail
 export PYTHONUNBUFFERED=1
 if [ -d .whl ]; then
