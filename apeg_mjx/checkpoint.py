@@ -56,14 +56,14 @@ def check_readable(path, what: str = "checkpoint") -> None:
 
 def _restore(path, template, what: str, prefix: str = ""):
     """The file's arrays in ``template``'s order, checked, its tree structure and meta.
-    ``prefix``: ``template`` is the subtree at this tree path of the saved tree (the file's
-    other arrays are ignored)."""
+    ``prefix``: ``template`` is the subtree (or the one leaf) at this tree path of the saved
+    tree (the file's other arrays are ignored)."""
     path = pathlib.Path(path)
     saved = _read(path, what)
     meta = json.loads(saved.pop(META_KEY)) if META_KEY in saved else None
     if prefix:
         saved = {k[len(prefix):]: v for k, v in saved.items()
-                 if k.startswith(prefix) and k[len(prefix):len(prefix) + 1] in (".", "[")}
+                 if k.startswith(prefix) and k[len(prefix):len(prefix) + 1] in (".", "[", "")}
         if not saved:
             raise ValueError(f"{what}: {path} holds no {prefix[1:]!r} arrays")
     keys, leaves, treedef = _paths(template)

@@ -11,7 +11,11 @@ instruction's target) is known. From those outcomes, per start state:
 - ``confidence``: the generator's most confident candidate (``joint_confidence``'s pick);
 - ``random``: the mean over the valid candidates (a uniform pick, in expectation);
 - ``oracle``: a target-lifting candidate if any, else a lifting one (what a perfect critic
-  would pick at this decision).
+  would pick at this decision);
+- with ``--critic RUN/checkpoint.msgpack`` (the run that wrote ``--policy``): ``critic``, the
+  argmax of its twin critics' min(Q1, Q2), and ``soft``, the argmax of prior logits + Q / alpha
+  (the policy SAC's actor is fitted toward, ``dsac.losses``), which tell whether a gap between
+  the actor's pick and the oracle's is the critics' or the actor's fit to them.
 
 The first decision only: the whole episode is eval's. Printed per level: each pick's target
 success (first-grasp TSR), grasp success and infeasible rate, the policy's agreement with the
@@ -38,6 +42,8 @@ from rich.table import Table
 
 from apeg_mjx import reports
 from apeg_mjx.cases import DEFAULT_CASES, load_cases
+from apeg_mjx.checkpoint import load_tree
+from apeg_mjx.dsac.agent import OBS_KEYS
 from apeg_mjx.env import FAILURE, INFEASIBLE, SUCCESS
 from apeg_mjx.io_utils import atomic_write_text
 from apeg_mjx.methods import METHOD_INDEX, METHODS
@@ -153,6 +159,34 @@ def choices(runner: LevelRunner, actor, prop):
     return np.asarray(pol), np.asarray(conf), np.asarray(logits)
 
 
+def load_critic(runner: LevelRunner, path: str, prop):
+    """(critic parameters, alpha) of a train checkpoint's agent; its networks must be the
+    ``--policy``'s (its ``config.json``), else ``load_tree`` names the mismatching array."""
+    ex = runner.example_obs(prop)
+    template = {"critic": runner.agent.critic_net.init(jax.random.PRNGKey(0),
+                                                       *(ex[k] for k in OBS_KEYS)),
+                "log_alpha": jnp.zeros((), jnp.float32)}  # shapes and dtypes to match
+    here = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    critic = load_tree(path, template["critic"], here, "--critic", prefix=".agent.critic")[0]
+    log_alpha = load_tree(path, template["log_alpha"], here, "--critic",
+                          prefix=".agent.log_alpha")[0]
+    return critic, float(np.exp(log_alpha))
+
+
+def critic_values(runner: LevelRunner, critic, alpha: float, prop) -> dict:
+    """Per start (N, K): ``critic`` = min(Q1, Q2), ``soft`` = prior logits + Q / alpha."""
+    obs = runner.loop.policy_obs(prop)
+    agent = runner.agent
+
+    @jax.jit
+    def values(c, o):
+        q = jnp.minimum(*agent.q(c, o))
+        return q, agent.prior_logits(o) + q / alpha
+
+    q, soft = jax.device_get(values(critic, obs))
+    return {"critic": np.asarray(q), "soft": np.asarray(soft)}
+
+
 def ranking_auc(values, good, valid) -> float:
     """How often, within one start, a candidate with ``good`` outcome got a higher value than
     a valid one without (ties half), pooled over the starts' pairs: 0.5 = no better than
@@ -167,8 +201,11 @@ def ranking_auc(values, good, valid) -> float:
     return wins / pairs if pairs else float("nan")
 
 
-def score(level, rnd, case, prop, pol, conf, logits, state, cand, outcome, target) -> dict:
-    """Per-pick rates over the starts with a candidate, and policy - confidence (paired)."""
+def score(level, rnd, case, prop, pol, conf, logits, state, cand, outcome, target,
+          values=None) -> dict:
+    """Per-pick rates over the starts with a candidate, and policy - confidence (paired);
+    ``values``: more scores (name: (N, K)) whose argmax over valid candidates is a pick too,
+    each scored the same way and paired against the confidence pick."""
     N, K = np.asarray(prop.mask).shape
     out = np.full((N, K), -1)
     hit = np.zeros((N, K), bool)
@@ -176,7 +213,10 @@ def score(level, rnd, case, prop, pol, conf, logits, state, cand, outcome, targe
     has = np.asarray(prop.mask).any(1)
     lift = out == SUCCESS
     rows, rates = [], {}
+    valid_cand = np.asarray(prop.mask)
+    values = values or {}
     picks = {"policy": pol, "confidence": conf}
+    picks |= {n: np.argmax(np.where(valid_cand, v, -np.inf), 1) for n, v in values.items()}
     for name, k in picks.items():
         i = np.arange(N)
         rates[name] = {"target": hit[i, k][has].mean(), "lift": lift[i, k][has].mean(),
@@ -192,6 +232,7 @@ def score(level, rnd, case, prop, pol, conf, logits, state, cand, outcome, targe
                        # starts whose every candidate is infeasible
                        "infeasible": (~((out == SUCCESS) | (out == FAILURE)).any(1))[has].mean()}
     diff = paired_difference(rows, "policy", "confidence", level)
+    more = {n: paired_difference(rows, n, "confidence", level) for n in values}
     # outcome of each candidate by its confidence rank within its start
     sc = np.where(np.asarray(prop.mask), np.asarray(prop.score), -np.inf)
     rank = np.argsort(np.argsort(-sc, axis=1), axis=1)
@@ -202,11 +243,13 @@ def score(level, rnd, case, prop, pol, conf, logits, state, cand, outcome, targe
             by_rank.append({"rank": r + 1, "grasps": int(m.sum()), "target": hit[m].mean(),
                             "lift": lift[m].mean(), "infeasible": (out[m] == INFEASIBLE).mean()})
     auc = {f"{name}_{what}": ranking_auc(v, good, valid)
-           for name, v in (("policy", logits), ("confidence", np.asarray(prop.score)))
+           for name, v in (("policy", logits), ("confidence", np.asarray(prop.score)),
+                           *values.items())
            for what, good in (("lift", lift), ("target", hit))}
     return {"starts": int(has.sum()), "candidates": int(valid.sum()), "ranking_auc": auc,
             "agreement": float((pol == conf)[has].mean()), "rates": rates,
-            "policy_minus_confidence": diff, "by_rank": by_rank}
+            "policy_minus_confidence": diff, "by_rank": by_rank,
+            "minus_confidence": {n: d for n, d in more.items()}}
 
 
 def main(argv=None):
@@ -219,6 +262,9 @@ def main(argv=None):
     p.add_argument("--outcomes", metavar="JSON",
                    help="a grasp_headroom.json of the same starts (commit, seed, rounds): its "
                         "outcomes are reused instead of executing every candidate again")
+    p.add_argument("--critic", metavar="CHECKPOINT",
+                   help="the checkpoint.msgpack of the run that wrote --policy: its critics' "
+                        "argmax and the soft policy prior + Q / alpha are scored as picks too")
     p.add_argument("--out", default="runs/grasp_headroom")
     args = p.parse_args(argv)
     record = read_record(args.outcomes, args.levels) if args.outcomes else None
@@ -234,10 +280,15 @@ def main(argv=None):
         template = runner._actor_template(prop)
         actor = load_policy(cfg.policy_path, template)
         pol, conf, logits = choices(runner, actor, prop)
+        values = None
+        if args.critic:
+            critic, alpha = load_critic(runner, args.critic, prop)
+            values = critic_values(runner, critic, alpha, prop)
         state, cand, outcome, target = (
             recorded_outcomes(level, record[level], prop) if record
             else execute_all(runner, case, prop))
-        res = score(level, rnd, case, prop, pol, conf, logits, state, cand, outcome, target)
+        res = score(level, rnd, case, prop, pol, conf, logits, state, cand, outcome, target,
+                    values)
         res["seconds"] = time.perf_counter() - t0
         res["grasps"] = {"state": state.tolist(), "candidate": cand.tolist(),
                          "outcome": outcome.tolist(), "target": target.tolist(),
@@ -265,6 +316,11 @@ def main(argv=None):
                  f"policy {auc['policy_lift']:.2f}, by the confidence {auc['confidence_lift']:.2f} "
                  f"(target-lifting: {auc['policy_target']:.2f} / {auc['confidence_target']:.2f}; "
                  "0.5 = chance)")
+        for n, dn in res["minus_confidence"].items():
+            line += (f"\n{level}: {n} - confidence, first grasp: target {dn['TSR'][0]:+.3f} "
+                     f"[{dn['TSR'][1]:+.3f}, {dn['TSR'][2]:+.3f}], lift {dn['GSR'][0]:+.3f} "
+                     f"[{dn['GSR'][1]:+.3f}, {dn['GSR'][2]:+.3f}]; ranking AUC lift "
+                     f"{auc[n + '_lift']:.2f}, target {auc[n + '_target']:.2f}")
         console.print(line)
         rank = Table(title=f"{level}: each candidate's outcome by its confidence rank")
         for c in ("rank", "grasps", "target lifted", "any lifted", "infeasible"):

@@ -54,3 +54,14 @@ def test_missing_or_garbage_file_is_a_clear_error(tmp_path):
     (tmp_path / "junk.msgpack").write_bytes(b"\x00not msgpack at all")
     with pytest.raises(ValueError, match="junk.msgpack is not a readable checkpoint"):
         load_tree(tmp_path / "junk.msgpack", _tree(), ONE)
+
+
+def test_a_subtree_or_one_leaf_loads_by_its_prefix_and_a_near_name_does_not(tmp_path):
+    tree = _tree(2)
+    save_tree(tmp_path / "c.msgpack", tree)
+    critic = load_tree(tmp_path / "c.msgpack", {"w": np.zeros((3, 4), np.float32)}, ONE,
+                       prefix="['critic']")[0]
+    np.testing.assert_array_equal(np.asarray(critic["w"]), tree["critic"]["w"])
+    assert int(load_tree(tmp_path / "c.msgpack", np.int32(0), ONE, prefix="['step']")[0]) == 2
+    with pytest.raises(ValueError, match="holds no"):
+        load_tree(tmp_path / "c.msgpack", np.int32(0), ONE, prefix="['st']")
