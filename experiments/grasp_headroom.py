@@ -15,7 +15,8 @@ instruction's target) is known. From those outcomes, per start state:
 - with ``--critic RUN/checkpoint.msgpack`` (the run that wrote ``--policy``): ``critic``, the
   argmax of its twin critics' min(Q1, Q2), and ``soft``, the argmax of prior logits + Q / alpha
   (the policy SAC's actor is fitted toward, ``dsac.losses``), which tell whether a gap between
-  the actor's pick and the oracle's is the critics' or the actor's fit to them.
+  the actor's pick and the oracle's is the critics' or the actor's fit to them;
+  ``--soft-alpha`` adds that soft policy's argmax at other temperatures.
 
 The first decision only: the whole episode is eval's. Printed per level: each pick's target
 success (first-grasp TSR), grasp success and infeasible rate, the policy's agreement with the
@@ -173,18 +174,16 @@ def load_critic(runner: LevelRunner, path: str, prop):
     return critic, float(np.exp(log_alpha))
 
 
-def critic_values(runner: LevelRunner, critic, alpha: float, prop) -> dict:
-    """Per start (N, K): ``critic`` = min(Q1, Q2), ``soft`` = prior logits + Q / alpha."""
+def critic_values(runner: LevelRunner, critic, alpha: float, prop, alphas=()) -> dict:
+    """Per start (N, K): ``critic`` = min(Q1, Q2), ``soft`` = prior logits + Q / alpha, and
+    ``soft@a`` the same at each temperature a of ``alphas`` (what a lower entropy target
+    would let the actor pick)."""
     obs = runner.loop.policy_obs(prop)
-    agent = runner.agent
-
-    @jax.jit
-    def values(c, o):
-        q = jnp.minimum(*agent.q(c, o))
-        return q, agent.prior_logits(o) + q / alpha
-
-    q, soft = jax.device_get(values(critic, obs))
-    return {"critic": np.asarray(q), "soft": np.asarray(soft)}
+    q, prior = jax.device_get(jax.jit(lambda c, o: (jnp.minimum(*runner.agent.q(c, o)),
+                                                    runner.agent.prior_logits(o)))(critic, obs))
+    q, prior = np.asarray(q), np.asarray(prior)
+    return {"critic": q, "soft": prior + q / alpha} | {f"soft@{a:g}": prior + q / a
+                                                       for a in alphas}
 
 
 def ranking_auc(values, good, valid) -> float:
@@ -265,6 +264,8 @@ def main(argv=None):
     p.add_argument("--critic", metavar="CHECKPOINT",
                    help="the checkpoint.msgpack of the run that wrote --policy: its critics' "
                         "argmax and the soft policy prior + Q / alpha are scored as picks too")
+    p.add_argument("--soft-alpha", type=float, nargs="*", default=[], metavar="ALPHA",
+                   help="with --critic, also the soft policy's argmax at these temperatures")
     p.add_argument("--out", default="runs/grasp_headroom")
     args = p.parse_args(argv)
     record = read_record(args.outcomes, args.levels) if args.outcomes else None
@@ -283,7 +284,7 @@ def main(argv=None):
         values = None
         if args.critic:
             critic, alpha = load_critic(runner, args.critic, prop)
-            values = critic_values(runner, critic, alpha, prop)
+            values = critic_values(runner, critic, alpha, prop, args.soft_alpha)
         state, cand, outcome, target = (
             recorded_outcomes(level, record[level], prop) if record
             else execute_all(runner, case, prop))
