@@ -162,3 +162,28 @@ def test_critic_probes_against_hand_counts():
     starts.mask[0, 2] = True
     with pytest.raises(RuntimeError, match="differ from the headroom record's in 1 of 2"):
         head.recorded_outcomes("moderate", record, starts)
+
+
+def test_headroom_scores_a_value_pick_over_valid_candidates_only():
+    """A critic's values as a pick: its argmax skips a masked candidate however high, and its
+    rates, ranking and difference to the confidence pick are counted by hand."""
+    from types import SimpleNamespace
+
+    from apeg_mjx.env import FAILURE, SUCCESS
+
+    head = _load_script("grasp_headroom")
+    prop = SimpleNamespace(mask=np.array([[True, True, True], [True, True, False]]),
+                           score=np.array([[0.9, 0.5, 0.1], [0.8, 0.2, 0.0]]))
+    state, cand = np.array([0, 0, 0, 1, 1]), np.array([0, 1, 2, 0, 1])
+    outcome = np.array([FAILURE, SUCCESS, SUCCESS, SUCCESS, FAILURE])
+    target = np.array([False, True, False, False, False])
+    conf = np.array([0, 0])
+    values = {"critic": np.array([[0.0, 5.0, 1.0], [3.0, 1.0, 99.0]])}
+    res = head.score("moderate", np.array([0, 0]), np.array([0, 1]), prop, conf, conf,
+                     prop.score, state, cand, outcome, target, values)
+    assert res["rates"]["critic"]["target"] == 0.5 and res["rates"]["critic"]["lift"] == 1.0
+    assert res["rates"]["confidence"]["target"] == 0.0
+    assert res["rates"]["confidence"]["lift"] == 0.5
+    assert res["ranking_auc"]["critic_lift"] == 1.0
+    d = res["minus_confidence"]["critic"]
+    assert d["TSR"][0] == pytest.approx(0.5) and d["GSR"][0] == pytest.approx(0.5)
