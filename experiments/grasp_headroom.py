@@ -164,13 +164,10 @@ def load_critic(runner: LevelRunner, path: str, prop):
     """(critic parameters, alpha) of a train checkpoint's agent; its networks must be the
     ``--policy``'s (its ``config.json``), else ``load_tree`` names the mismatching array."""
     ex = runner.example_obs(prop)
-    template = {"critic": runner.agent.critic_net.init(jax.random.PRNGKey(0),
-                                                       *(ex[k] for k in OBS_KEYS)),
-                "log_alpha": jnp.zeros((), jnp.float32)}  # shapes and dtypes to match
+    template = runner.agent.critic_net.init(jax.random.PRNGKey(0), *(ex[k] for k in OBS_KEYS))
     here = jax.sharding.SingleDeviceSharding(jax.devices()[0])
-    critic = load_tree(path, template["critic"], here, "--critic", prefix=".agent.critic")[0]
-    log_alpha = load_tree(path, template["log_alpha"], here, "--critic",
-                          prefix=".agent.log_alpha")[0]
+    critic = load_tree(path, template, here, "--critic", prefix=".agent.critic")[0]
+    log_alpha = load_tree(path, np.float32(0), here, "--critic", prefix=".agent.log_alpha")[0]
     return critic, float(np.exp(log_alpha))
 
 
@@ -205,17 +202,17 @@ def score(level, rnd, case, prop, pol, conf, logits, state, cand, outcome, targe
     """Per-pick rates over the starts with a candidate, and policy - confidence (paired);
     ``values``: more scores (name: (N, K)) whose argmax over valid candidates is a pick too,
     each scored the same way and paired against the confidence pick."""
-    N, K = np.asarray(prop.mask).shape
+    mask = np.asarray(prop.mask)
+    N, K = mask.shape
     out = np.full((N, K), -1)
     hit = np.zeros((N, K), bool)
     out[state, cand], hit[state, cand] = outcome, target
-    has = np.asarray(prop.mask).any(1)
+    has = mask.any(1)
     lift = out == SUCCESS
     rows, rates = [], {}
-    valid_cand = np.asarray(prop.mask)
     values = values or {}
     picks = {"policy": pol, "confidence": conf}
-    picks |= {n: np.argmax(np.where(valid_cand, v, -np.inf), 1) for n, v in values.items()}
+    picks |= {n: np.argmax(np.where(mask, v, -np.inf), 1) for n, v in values.items()}
     for name, k in picks.items():
         i = np.arange(N)
         rates[name] = {"target": hit[i, k][has].mean(), "lift": lift[i, k][has].mean(),
@@ -233,7 +230,7 @@ def score(level, rnd, case, prop, pol, conf, logits, state, cand, outcome, targe
     diff = paired_difference(rows, "policy", "confidence", level)
     more = {n: paired_difference(rows, n, "confidence", level) for n in values}
     # outcome of each candidate by its confidence rank within its start
-    sc = np.where(np.asarray(prop.mask), np.asarray(prop.score), -np.inf)
+    sc = np.where(mask, np.asarray(prop.score), -np.inf)
     rank = np.argsort(np.argsort(-sc, axis=1), axis=1)
     by_rank = []
     for r in range(min(5, K)):
@@ -248,7 +245,7 @@ def score(level, rnd, case, prop, pol, conf, logits, state, cand, outcome, targe
     return {"starts": int(has.sum()), "candidates": int(valid.sum()), "ranking_auc": auc,
             "agreement": float((pol == conf)[has].mean()), "rates": rates,
             "policy_minus_confidence": diff, "by_rank": by_rank,
-            "minus_confidence": {n: d for n, d in more.items()}}
+            "minus_confidence": more}
 
 
 def main(argv=None):
