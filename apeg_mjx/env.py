@@ -93,8 +93,9 @@ class EnvConfig:
                            "arena, which all envs of a call share: 256 contacts an env; train "
                            "and eval set it to their batch)")
     warp_constraints: int = field(2048, "constraint rows per env (warp: MJX-Warp's njmax)")
-    sleep: bool = field(False, "island sleeping (warp only: MuJoCo's mjENBL_SLEEP): a tree at "
-                        "rest stops being integrated until something touches it")
+    sleep: bool = field(False, "island sleeping (warp on a CUDA device: MuJoCo's "
+                        "mjENBL_SLEEP): a tree at rest stops being integrated until something "
+                        "touches it")
     sleep_tolerance: float = field(1e-3, "speed under which a tree falls asleep (warp with "
                                    "--sleep; MuJoCo's opt.sleep_tolerance)")
     render_chunks: int = field(8, "pixel blocks a depth image is cast in, one after another "
@@ -121,6 +122,10 @@ class EnvConfig:
         if self.sleep and self.impl != "warp":
             raise ValueError(f"EnvConfig.sleep needs impl='warp' (MJX-Warp), not {self.impl!r}: "
                              "the c and jax backends here step every tree")
+        if self.sleep and jax.default_backend() == "cpu":
+            raise ValueError("EnvConfig.sleep needs a CUDA device: on MJX-Warp's CPU kernels "
+                             "island sleeping is not reproducible run to run (a whole call's "
+                             "grasps fail in some runs); run warp awake or use impl='c'")
 
 
 @struct.dataclass

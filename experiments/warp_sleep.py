@@ -7,8 +7,9 @@ outcomes (class and object lifted) equal to the reference's and to warp-awake's,
 grasp attempts/s after the compile, and the trees awake per simulated step (mean and the share
 of the scene's trees; the arm never sleeps).
 
-    python experiments/warp_sleep.py --grasps 16                          # CPU (Warp's CPU kernels)
-    python experiments/warp_sleep.py --level severe --grasps 512 --tolerances 1e-3 1e-2  # a GPU
+    python experiments/warp_sleep.py --level severe --grasps 512 --tolerances 1e-3 1e-2
+
+Sleeping needs a CUDA device (``EnvConfig.sleep``); on a CPU the script stops with that error.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from rich.table import Table
 
 from apeg_mjx import reports
 from apeg_mjx.cases import DEFAULT_CASES, LEVELS, load_cases
+from apeg_mjx.env import EnvConfig
 from apeg_mjx.io_utils import atomic_write_text
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
@@ -42,6 +44,8 @@ def main(argv=None):
     p.add_argument("--threads", type=int, default=0, help="c backend threads (0 = all)")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
+    for tol in args.tolerances:  # a refused setting stops here, before any grasp is simulated
+        EnvConfig(impl="warp", sleep=True, sleep_tolerance=tol)
     scenes = load_cases(DEFAULT_CASES / args.level)
     world, case, act, _ = fixed_grasps(scenes, args.per_case)
     n = min(args.grasps, len(case))

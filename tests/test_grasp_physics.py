@@ -1,30 +1,39 @@
 """The grasp module's top-scored candidate, executed in MJX physics, on isolated objects.
 
-On each physics backend (MuJoCo C, MJX, MJX-Warp with island sleeping). The real pipeline: the
+On each physics backend (MuJoCo C, MJX, MJX-Warp awake, and with island sleeping where a CUDA
+device runs Warp: ``EnvConfig`` refuses sleeping on a CPU). The real pipeline: the
 env renders the start view, ``ClosedLoop.propose`` grounds, crops the target's cloud and
 generates candidates, the most confident one is executed. 10 settled random poses each of a 4 cm
 box and a 66 mm soda can (lying on its side); at least 90 % must be lifted, and no candidate may
 exceed the stroke or collide with the observed cloud.
 """
 
+import importlib.util
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import BACKENDS, WARP
+from conftest import BACKENDS, NO_WARP
 
 from apeg_mjx.assets.ur5e_robotiq import FINGER_STROKE
 from apeg_mjx.env import SUCCESS
 from apeg_mjx.scene_gen.scene import isolated_scenes
 
+WARP_SLEEP = pytest.param("warp_sleep", marks=[
+    pytest.mark.slow, NO_WARP,
+    pytest.mark.skipif(jax.default_backend() == "cpu",
+                       reason="island sleeping needs a CUDA device (EnvConfig refuses it on a "
+                              "CPU: test_sleep_is_refused_off_warp_and_on_a_cpu)")])
+
 SEEDS = 10
 OBJECTS = ("block_red", "can_soda")
 
 
-@pytest.fixture(scope="module", params=BACKENDS)
+@pytest.fixture(scope="module", params=[*BACKENDS, WARP_SLEEP])
 def isolated_run(request):
-    """The pipeline's top candidate on every isolated pose, on each physics backend (warp with
-    sleeping on, logging the trees awake; its awake run is test_robot_env's box grasp)."""
+    """The pipeline's top candidate on every isolated pose, on each physics backend (warp_sleep:
+    warp with island sleeping, logging the trees awake)."""
     from apeg_mjx.env import EnvConfig
     from apeg_mjx.loop import ClosedLoop
     from apeg_mjx.world import build_world
@@ -32,8 +41,9 @@ def isolated_run(request):
     scenes = isolated_scenes(OBJECTS, SEEDS)
     world = build_world(scenes[0])
     n = len(scenes)
-    sleep = {"sleep": True} if request.param == "warp" else {}
-    loop = ClosedLoop.build(world, scenes, EnvConfig(impl=request.param, warp_envs=n, **sleep))
+    sleep = request.param == "warp_sleep"
+    impl = "warp" if sleep else request.param
+    loop = ClosedLoop.build(world, scenes, EnvConfig(impl=impl, warp_envs=n, sleep=sleep))
     if sleep:
         loop.env.physics.awake_log = []
 
@@ -49,11 +59,18 @@ def isolated_run(request):
     return scenes, prop, best, outcome, grasped, loop.env.physics
 
 
-def test_sleep_is_refused_off_warp():
+def test_sleep_is_refused_off_warp_and_on_a_cpu():
     from apeg_mjx.env import EnvConfig
 
     with pytest.raises(ValueError, match="EnvConfig.sleep needs impl='warp'"):
         EnvConfig(impl="c", sleep=True)
+    if importlib.util.find_spec("warp") is None:
+        return  # impl='warp' itself is refused without warp-lang (test_cli)
+    if jax.default_backend() == "cpu":
+        with pytest.raises(ValueError, match="EnvConfig.sleep needs a CUDA device"):
+            EnvConfig(impl="warp", sleep=True)
+    else:
+        assert EnvConfig(impl="warp", sleep=True).sleep
 
 
 @pytest.mark.parametrize("index", range(len(OBJECTS)), ids=OBJECTS)
@@ -72,7 +89,7 @@ def test_no_candidate_exceeds_the_stroke(isolated_run):
     assert np.all(prop.width[prop.mask] <= FINGER_STROKE + 1e-6)
 
 
-@pytest.mark.parametrize("isolated_run", [WARP], indirect=True)  # the backend with sleeping
+@pytest.mark.parametrize("isolated_run", [WARP_SLEEP], indirect=True)
 def test_settled_objects_sleep_until_the_gripper_reaches_them(isolated_run):
     # per env and step, the trees awake: the arm (actuated, never asleep), the object on the
     # table and the one parked beside it; every tree starts awake
