@@ -13,13 +13,16 @@ import pathlib
 
 import numpy as np
 
-from apeg_mjx.env import INFEASIBLE, NO_GRASP, SUCCESS
+from apeg_mjx.env import FAILURE, INFEASIBLE, NO_GRASP, SUCCESS
 from apeg_mjx.io_utils import atomic_write_text
 
 EPISODE_FIELDS = ("level", "round", "case", "method", "instruction", "keyword", "objects",
                   "initial_occlusion", "target_success", "attempts", "grasps",
                   "grasp_successes", "infeasible", "no_grasp", "motion_time_s", "compute_time_s",
-                  "act_s")
+                  "act_s", "outcomes")
+# An episode's attempts in order, a letter each (``episode_metrics``' "outcomes"): the target
+# lifted, another object lifted, a failed grasp, an infeasible one, no grasp.
+ATTEMPT_LETTERS = {"target": "T", SUCCESS: "S", FAILURE: "F", INFEASIBLE: "I", NO_GRASP: "N"}
 
 
 def episode_metrics(outcomes, targets, motion_times, compute_time_s: float, max_attempts: int):
@@ -27,6 +30,8 @@ def episode_metrics(outcomes, targets, motion_times, compute_time_s: float, max_
 
     ``outcomes`` env outcome codes per cycle, ``targets`` whether that cycle grasped a target,
     ``motion_times`` simulated motion seconds per cycle; ``compute_time_s`` per cycle.
+    "outcomes": the attempts in order as ``ATTEMPT_LETTERS`` (e.g. "FIST": a failure, an
+    infeasible grasp, another object lifted, then the target).
     """
     n = 0
     success = False
@@ -42,7 +47,9 @@ def episode_metrics(outcomes, targets, motion_times, compute_time_s: float, max_
             "grasp_successes": int(np.sum(oc == SUCCESS)),
             "infeasible": int(np.sum(oc == INFEASIBLE)), "no_grasp": int(np.sum(oc == NO_GRASP)),
             "motion_time_s": motion, "compute_time_s": n * compute_time_s,
-            "act_s": motion + n * compute_time_s}
+            "act_s": motion + n * compute_time_s,
+            "outcomes": "".join(ATTEMPT_LETTERS["target" if targets[k] else int(oc[k])]
+                                for k in range(n))}
 
 
 def summarize(rows) -> dict:
@@ -144,13 +151,13 @@ def value_auc(values, outcomes) -> float:
 
 def read_episodes(path: pathlib.Path, fields=EPISODE_FIELDS) -> list[dict]:
     """The episode rows of an ``episodes.csv`` (``fields`` columns: eval's ``EPISODE_FIELDS``
-    unless given; none if the file does not exist); a file of other columns or with a bad row
-    is a ``ValueError`` naming it."""
+    unless given, any with None; none if the file does not exist); a file of other columns or
+    with a bad row is a ``ValueError`` naming it."""
     if not path.exists():
         return []
     with path.open(newline="") as f:
         reader = csv.DictReader(f)
-        if tuple(reader.fieldnames or ()) != tuple(fields):
+        if fields is not None and tuple(reader.fieldnames or ()) != tuple(fields):
             raise ValueError(f"{path} is not an episodes file of this version (columns "
                              f"{reader.fieldnames}, expected {list(fields)})")
         rows = list(reader)

@@ -40,7 +40,8 @@ def main(argv=None):
     args = p.parse_args(argv)
     manifest = json.loads((pathlib.Path(args.cases) / args.level / "manifest.json").read_text())
     seed_of = {i: c["seed"] for i, c in enumerate(manifest["cases"])}
-    rows = [r for r in read_episodes(pathlib.Path(args.episodes)) if r["level"] == args.level]
+    rows = [r for r in read_episodes(pathlib.Path(args.episodes), fields=None)
+            if r["level"] == args.level]
 
     same_kind = manifest["objects"] == args.train_objects
 

@@ -187,3 +187,29 @@ def test_headroom_scores_a_value_pick_over_valid_candidates_only():
     assert res["ranking_auc"]["critic_lift"] == 1.0
     d = res["minus_confidence"]["critic"]
     assert d["TSR"][0] == pytest.approx(0.5) and d["GSR"][0] == pytest.approx(0.5)
+
+
+def test_attempts_counts_each_attempt_and_the_first_difference_by_hand(tmp_path):
+    from apeg_mjx.metrics import EPISODE_FIELDS, write_episodes
+
+    attempts = _load_script("attempts")
+    # two starts (round 0, cases 0 and 1) run by both methods, and one run only by apeg
+    seqs = {("apeg", 0): "FT", ("joint_confidence", 0): "ST",  # differ at 1: baseline better
+            ("apeg", 1): "T", ("joint_confidence", 1): "T",  # never differ
+            ("apeg", 2): "IF"}
+    rows = [{"level": "moderate", "round": 0, "case": c, "method": m, "outcomes": s}
+            for (m, c), s in seqs.items()]
+    rates = attempts.by_attempt(rows)
+    assert [r["episodes"] for r in rates["apeg"]] == [3, 2]
+    assert rates["apeg"][0]["T"] == pytest.approx(1 / 3)
+    assert rates["apeg"][1]["T"] == rates["apeg"][1]["F"] == 0.5
+    assert rates["joint_confidence"][0]["S"] == 0.5
+    div = attempts.first_divergence(rows, "apeg", "joint_confidence")
+    assert div == {"pairs": 2, "same": 1, "at": {1: {"method": 0, "baseline": 1, "even": 0}}}
+    # through the file, as eval writes it (all of eval's columns)
+    full = [{k: r.get(k, 0) for k in EPISODE_FIELDS} for r in rows]
+    write_episodes(tmp_path / "episodes.csv", full)
+    attempts.main(["--episodes", str(tmp_path / "episodes.csv"),
+                   "--json", str(tmp_path / "a.json")])
+    saved = json.loads((tmp_path / "a.json").read_text())
+    assert saved["first_divergence"]["same"] == 1

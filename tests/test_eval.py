@@ -22,10 +22,12 @@ def test_episode_metrics_match_a_hand_made_log():
                         compute_time_s=0.1, max_attempts=10)
     assert m == {"target_success": 1, "attempts": 4, "grasps": 4, "grasp_successes": 2,
                  "infeasible": 1, "no_grasp": 0, "motion_time_s": 6.5,
-                 "compute_time_s": pytest.approx(0.4), "act_s": pytest.approx(6.9)}
+                 "compute_time_s": pytest.approx(0.4), "act_s": pytest.approx(6.9),
+                 "outcomes": "FSIT"}
     # The attempt limit ends an episode without the target; a no-grasp cycle is not a grasp.
     m = episode_metrics([NO_GRASP, FAILURE, SUCCESS], [False, False, True], [1, 1, 1], 0.0, 2)
     assert (m["target_success"], m["attempts"], m["grasps"], m["no_grasp"]) == (0, 2, 1, 1)
+    assert m["outcomes"] == "NF"
 
 
 def test_value_auc_counts_pairs_ranked_right():
