@@ -15,8 +15,8 @@ occlusion rate. Outputs go to ``--out`` atomically: ``episodes.csv``, ``table1.m
 finished (level, round) batches are not rerun after an interrupt; an unfinished level's batch
 state is kept after every cycle (``partial_<level>.msgpack``), so the same command continues a
 level cut short by ``--time-limit`` or killed, to the same results: every episode's random keys
-come from its (round, method, case) alone. ``--record FILE.rrd`` writes a rerun recording of
-chosen episodes (of a continued level: the cycles of that call).
+come from its (round, case) alone, the same for every method. ``--record FILE.rrd`` writes a
+rerun recording of chosen episodes (of a continued level: the cycles of that call).
 """
 
 from __future__ import annotations

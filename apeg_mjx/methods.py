@@ -28,7 +28,6 @@ METHODS = {  # name -> (next-view rule index into loop.NBV_MODES, grasp choice, 
     "fixed_view": (3, "confidence", False),
     "scan6": (3, "confidence", True),
 }
-METHOD_INDEX = {m: i for i, m in enumerate(METHODS)}  # fixed: part of every episode's id
 SCAN_VIEWS = 6
 
 

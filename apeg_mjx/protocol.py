@@ -1,9 +1,9 @@
 """The evaluation protocol of one clutter level: its settings, the compiled closed loop over a
 batch of episodes (every method x round x case) and the episodes' rows.
 
-Every episode's random keys (depth noise, random views) come from its (round, method, case)
-alone (``episode_ids``), so a level cut short (``run_level``'s ``deadline``) and continued from
-its saved batch state gives the same results.
+Every episode's random keys (depth noise, random views) come from its (round, case) alone,
+the same for every method (``episode_ids``), so a level cut short (``run_level``'s
+``deadline``) and continued from its saved batch state gives the same results.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from apeg_mjx.checkpoint import load_tree, save_tree
 from apeg_mjx.config import check_range, field
 from apeg_mjx.dsac.agent import OBS_KEYS
 from apeg_mjx.env import EnvConfig, compact_state, expand_state
-from apeg_mjx.methods import METHOD_INDEX, METHODS, scan_views
+from apeg_mjx.methods import METHODS, scan_views
 from apeg_mjx.metrics import episode_metrics
 from apeg_mjx.physics import IMPLS, check_impl
 from apeg_mjx.sharding import (
@@ -170,15 +170,17 @@ def policy_configs(path: str):
         raise ValueError(f"{config} (the training config beside policy {path}): {e}") from e
 
 
-def episode_ids(rounds, methods, cases, num_cases: int) -> np.ndarray:
-    """A unique int per (round, method, case) of a level, ``methods`` as ``METHOD_INDEX``
-    values: the episode's random keys come from it alone, so its depth noise and random views
-    do not depend on which others share its batch, their order, or an interrupt. Its physics
-    does, in float rounding: the same episode in a batch of another size can end otherwise
-    (quick level, CPU: apeg case 0 infeasible once in a 4-episode batch, never in the
-    12-episode one), so a subset of methods reruns its episodes only statistically."""
-    return ((np.asarray(rounds) * len(METHODS) + np.asarray(methods)) * num_cases
-            + np.asarray(cases)).astype(np.int32)
+def episode_ids(rounds, cases, num_cases: int) -> np.ndarray:
+    """An int per (round, case) of a level: the random keys of that start's episodes come from
+    it alone, so their depth noise and random views do not depend on which others share their
+    batch, their order, or an interrupt. Every method's episode of a start gets the same keys
+    (common random numbers): the same noisy start view, so a paired difference of two methods
+    is their choices', not two noise draws' (which changed the confidence pick's first outcome
+    in 18 of 60 moderate starts). Physics does depend on the batch, in float rounding: the same
+    episode in a batch of another size can end otherwise (quick level, CPU: apeg case 0
+    infeasible once in a 4-episode batch, never in the 12-episode one), so a subset of methods
+    reruns its episodes only statistically."""
+    return (np.asarray(rounds) * num_cases + np.asarray(cases)).astype(np.int32)
 
 
 def episode_keys(rng, ids):
@@ -366,7 +368,7 @@ def run_level(level: str, scenes, cfg: EvalConfig, runner: LevelRunner, done_rou
     size, n_batches = runner.batches(n_real)
     grid = np.concatenate([grid, np.repeat(grid[-1:], n_batches * size - n_real, 0)])
     rounds, meth, cases = grid[:, 0], grid[:, 1], grid[:, 2]
-    ids = episode_ids(rounds, [METHOD_INDEX[methods[m]] for m in meth], cases, len(scenes))
+    ids = episode_ids(rounds, cases, len(scenes))
     # The recorder's method of each env (-1: not recorded): every episode for a recorder that
     # says so (``every_episode``: diagnosis.Breakdown), else the first ``record_episodes``
     # cases of every method in the first round run (a rerun Recorder).
@@ -389,7 +391,8 @@ def run_level(level: str, scenes, cfg: EvalConfig, runner: LevelRunner, done_rou
     nbv, use_policy, scan, cases_in, ids_in = batch_inputs(0)
     runner.compile(rng, ids_in, cases_in, nbv, use_policy, scan, cfg.compile_workers,
                    log=log)
-    # Each env's keys come from its (round, method, case), so its depth noise does too.
+    # Each env's keys come from its (round, case), so its depth noise does too: every
+    # method's episode of a start sees the same noisy start view.
     st, prop = runner.start(rng, ids_in, cases_in, nbv, scan)
     runner.prepare(st, prop)
     timing = runner.timing_cache

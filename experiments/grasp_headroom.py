@@ -2,7 +2,7 @@
 picks of the policy, the confidence, a random candidate and an oracle scored on the outcomes.
 
 On the packaged cases of each level, for ``--rounds`` rounds, the start of each case as eval's
-``apeg`` episode sees it (the same episode keys, so the same depth noise and candidates). Every
+episodes see it (the same episode keys, so the same depth noise and candidates). Every
 valid candidate is then executed alone from that start state on the ``c`` backend, so each
 candidate's outcome (lifted / failed / infeasible, and whether the lifted object is the
 instruction's target) is known. From those outcomes, per start state:
@@ -47,7 +47,7 @@ from apeg_mjx.checkpoint import load_tree
 from apeg_mjx.dsac.agent import OBS_KEYS
 from apeg_mjx.env import FAILURE, INFEASIBLE, SUCCESS
 from apeg_mjx.io_utils import atomic_write_text
-from apeg_mjx.methods import METHOD_INDEX, METHODS
+from apeg_mjx.methods import METHODS
 from apeg_mjx.metrics import paired_difference
 from apeg_mjx.protocol import EvalConfig, LevelRunner, episode_ids, episode_keys, load_policy
 
@@ -64,7 +64,7 @@ def start_states(runner: LevelRunner, rounds: int, seed: int, loop=None):
     loop = loop or runner.loop
     n = len(runner.scenes)
     rnd, case = np.divmod(np.arange(rounds * n), n)
-    ids = episode_ids(rnd, np.full_like(rnd, METHOD_INDEX["apeg"]), case, n)
+    ids = episode_ids(rnd, case, n)
     nbv = jnp.full(CHUNK, METHODS["apeg"][0], jnp.int32)
 
     @jax.jit

@@ -22,7 +22,7 @@ import numpy as np
 from apeg_mjx import reports
 from apeg_mjx.cases import DEFAULT_CASES, LEVELS, load_cases
 from apeg_mjx.env import OUTCOME_NAMES
-from apeg_mjx.methods import METHOD_INDEX, METHODS
+from apeg_mjx.methods import METHODS
 from apeg_mjx.protocol import EvalConfig, LevelRunner, episode_ids
 from apeg_mjx.sharding import put
 
@@ -49,7 +49,7 @@ def main(argv=None) -> int:
     cfg = EvalConfig(policy=args.policy)
     runner = LevelRunner(scenes, cfg)
     n, m = len(args.cases), args.method
-    ids = episode_ids(np.full(n, args.round), [METHOD_INDEX[m]] * n, args.cases, len(scenes))
+    ids = episode_ids(np.full(n, args.round), args.cases, len(scenes))
     nbv, use_policy, scan, cases, ids = put((
         np.full(n, METHODS[m][0], np.int32), np.full(n, METHODS[m][1] == "policy"),
         np.full(n, METHODS[m][2]), np.asarray(args.cases, np.int32), ids), runner.batch_sharding)

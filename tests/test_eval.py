@@ -204,12 +204,12 @@ def test_episode_keys_depend_on_the_episode_alone():
 
     from apeg_mjx.protocol import episode_ids, episode_keys
 
-    grid = np.array([(r, m, c) for r in range(5) for m in range(len(METHODS)) for c in range(10)])
-    ids = episode_ids(grid[:, 0], grid[:, 1], grid[:, 2], 10)
-    assert len(set(ids.tolist())) == len(grid)  # unique per (round, method, case)
+    grid = np.array([(r, c) for r in range(5) for c in range(30)])
+    ids = episode_ids(grid[:, 0], grid[:, 1], 30)
+    assert len(set(ids.tolist())) == len(grid)  # unique per (round, case): every method's alike
     rng = jax.random.PRNGKey(0)
     full = np.asarray(episode_keys(rng, ids))
-    some = np.array([7, 123, 3, 299])  # another batch: other episodes, other order
+    some = np.array([7, 123, 3, 149])  # another batch: other episodes, other order
     assert np.array_equal(np.asarray(episode_keys(rng, ids[some])), full[some])
 
 
