@@ -8,6 +8,11 @@ and the shares of those attempts that lifted the target (T), lifted another obje
 ``--baseline`` ran (paired by round and case, the same start), the attempt at which the two
 first differ and which of them did better there (T > S > F, I, N).
 
+With ``--headroom HR/grasp_headroom.json`` (``grasp_headroom.py`` over the same cases and seed):
+each episode's first attempt against the recorded outcome of the same pick at that start
+(apeg: the policy's, the others: the confidence pick's), which says whether the episodes' first
+grasps are the decisions the headroom measured.
+
     python experiments/attempts.py --episodes runs/eval/episodes.csv --level moderate
 """
 
@@ -21,6 +26,7 @@ import pathlib
 from rich.table import Table
 
 from apeg_mjx import reports
+from apeg_mjx.env import NO_GRASP
 from apeg_mjx.io_utils import atomic_write_text
 from apeg_mjx.metrics import ATTEMPT_LETTERS, read_episodes
 
@@ -62,12 +68,44 @@ def first_divergence(rows, method: str, baseline: str) -> dict:
     return out
 
 
+HEADROOM_PICK = {"apeg": "policy"}  # the headroom's pick each method makes; others: confidence
+
+
+def first_vs_headroom(rows, headroom: dict) -> dict:
+    """method -> {"starts", "agree", "episode": letter counts, "headroom": letter counts}: each
+    episode's first attempt against ``headroom``'s (one level of grasp_headroom.json) recorded
+    outcome of the method's pick (``HEADROOM_PICK``) at the start of the same (round, case)."""
+    g = headroom["grasps"]
+    letter = {(int(s), int(c)): "T" if t else ATTEMPT_LETTERS[int(o)]
+              for s, c, o, t in zip(g["state"], g["candidate"], g["outcome"], g["target"])}
+    start = {(int(r), int(c)): i for i, (r, c) in enumerate(zip(g["round"], g["case"]))}
+    out = {}
+    for r in rows:
+        st = start.get((int(r["round"]), int(r["case"])))
+        if st is None or not r["outcomes"]:
+            continue
+        pick = g[HEADROOM_PICK.get(r["method"], "confidence")][st]
+        h = letter.get((st, int(pick)), ATTEMPT_LETTERS[NO_GRASP])  # no candidate: no grasp
+        d = out.setdefault(r["method"], {"starts": 0, "agree": 0,
+                                         "episode": collections.Counter(),
+                                         "headroom": collections.Counter()})
+        e = r["outcomes"][0]
+        d["starts"] += 1
+        d["agree"] += int(e == h)
+        d["episode"][e] += 1
+        d["headroom"][h] += 1
+    return {m: {**d, "episode": dict(d["episode"]), "headroom": dict(d["headroom"])}
+            for m, d in out.items()}
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--episodes", required=True, help="an eval episodes.csv (with outcomes)")
     p.add_argument("--level", default="moderate", choices=("moderate", "severe"))
     p.add_argument("--method", default="apeg")
     p.add_argument("--baseline", default="joint_confidence")
+    p.add_argument("--headroom", default=None,
+                   help="a grasp_headroom.json of the same cases: first attempts against it")
     p.add_argument("--json", default=None, help="also write the figures here")
     args = p.parse_args(argv)
     path = pathlib.Path(args.episodes)
@@ -96,10 +134,24 @@ def main(argv=None):
         d = div["at"][k]
         t.add_row(str(k), str(d["method"]), str(d["baseline"]), str(d["even"]))
     console.print(t)
+    result = {"episodes": str(path), "level": args.level, "by_attempt": rates,
+              "first_divergence": div}
+    if args.headroom:
+        hr = json.loads(pathlib.Path(args.headroom).read_text())
+        if args.level not in hr:
+            raise SystemExit(f"{args.headroom} has no level {args.level!r} (has {sorted(hr)})")
+        vs = result["first_vs_headroom"] = first_vs_headroom(rows, hr[args.level])
+        t = Table(title="first attempt: the episode's against the headroom's recorded outcome "
+                        "of the same pick at the same start")
+        for c in ("method", "starts", "same outcome", "episode T / F", "headroom T / F"):
+            t.add_column(c, justify="right")
+        for m, d in vs.items():
+            t.add_row(m, str(d["starts"]), str(d["agree"]),
+                      f"{d['episode'].get('T', 0)} / {d['episode'].get('F', 0)}",
+                      f"{d['headroom'].get('T', 0)} / {d['headroom'].get('F', 0)}")
+        console.print(t)
     if args.json:
-        atomic_write_text(args.json, json.dumps({"episodes": str(path), "level": args.level,
-                                                 "by_attempt": rates, "first_divergence": div},
-                                                indent=1))
+        atomic_write_text(args.json, json.dumps(result, indent=1))
 
 
 if __name__ == "__main__":

@@ -206,6 +206,17 @@ def test_attempts_counts_each_attempt_and_the_first_difference_by_hand(tmp_path)
     assert rates["joint_confidence"][0]["S"] == 0.5
     div = attempts.first_divergence(rows, "apeg", "joint_confidence")
     assert div == {"pairs": 2, "same": 1, "at": {1: {"method": 0, "baseline": 1, "even": 0}}}
+    # the headroom's starts 0-2 are (round 0, cases 0-2); start 0's candidates 0 (failed) and
+    # 1 (lifted the target); the policy picked 0, the confidence 1; start 1 both picked 0
+    # (target); start 2 has no candidate recorded (the episode's first attempt: I)
+    hr = {"grasps": {"state": [0, 0, 1], "candidate": [0, 1, 0], "outcome": [FAILURE, SUCCESS,
+                                                                        SUCCESS],
+                     "target": [False, True, True], "round": [0, 0, 0], "case": [0, 1, 2],
+                     "policy": [0, 0, 0], "confidence": [1, 0, 0]}}
+    vs = attempts.first_vs_headroom(rows, hr)
+    assert vs["apeg"] == {"starts": 3, "agree": 2, "episode": {"F": 1, "T": 1, "I": 1},
+                          "headroom": {"F": 1, "T": 1, "N": 1}}
+    assert vs["joint_confidence"]["agree"] == 1  # "S" in the episode, the recorded pick: "T"
     # through the file, as eval writes it (all of eval's columns)
     full = [{k: r.get(k, 0) for k in EPISODE_FIELDS} for r in rows]
     write_episodes(tmp_path / "episodes.csv", full)
