@@ -73,23 +73,26 @@ HEADROOM_PICK = {"apeg": "policy"}  # the headroom's pick each method makes; oth
 
 def first_vs_headroom(rows, headroom: dict) -> dict:
     """method -> {"starts", "agree", "episode": letter counts, "headroom": letter counts}: each
-    episode's first attempt against ``headroom``'s (one level of grasp_headroom.json) recorded
-    outcome of the method's pick (``HEADROOM_PICK``) at the start of the same (round, case)."""
+    episode's attempt at ``headroom``'s decision (one level of grasp_headroom.json: the first,
+    or a later one of its "after_method"'s episodes) against the recorded outcome of the
+    method's pick (``HEADROOM_PICK``) at that decision of the same (round, case)."""
     g = headroom["grasps"]
+    k = headroom.get("decision", 1) - 1  # its attempt index; after it, only that method's
+    after = headroom.get("after_method") if k else None
     letter = {(int(s), int(c)): "T" if t else ATTEMPT_LETTERS[int(o)]
               for s, c, o, t in zip(g["state"], g["candidate"], g["outcome"], g["target"])}
     start = {(int(r), int(c)): i for i, (r, c) in enumerate(zip(g["round"], g["case"]))}
     out = {}
     for r in rows:
         st = start.get((int(r["round"]), int(r["case"])))
-        if st is None or not r["outcomes"]:
+        if st is None or len(r["outcomes"]) <= k or after not in (None, r["method"]):
             continue
         pick = g[HEADROOM_PICK.get(r["method"], "confidence")][st]
         h = letter.get((st, int(pick)), ATTEMPT_LETTERS[NO_GRASP])  # no candidate: no grasp
         d = out.setdefault(r["method"], {"starts": 0, "agree": 0,
                                          "episode": collections.Counter(),
                                          "headroom": collections.Counter()})
-        e = r["outcomes"][0]
+        e = r["outcomes"][k]
         d["starts"] += 1
         d["agree"] += int(e == h)
         d["episode"][e] += 1
@@ -141,8 +144,8 @@ def main(argv=None):
         if args.level not in hr:
             raise SystemExit(f"{args.headroom} has no level {args.level!r} (has {sorted(hr)})")
         vs = result["first_vs_headroom"] = first_vs_headroom(rows, hr[args.level])
-        t = Table(title="first attempt: the episode's against the headroom's recorded outcome "
-                        "of the same pick at the same start")
+        t = Table(title="the headroom's decision: the episode's attempt against the recorded "
+                        "outcome of the same pick at the same start")
         for c in ("method", "starts", "same outcome", "episode T / F", "headroom T / F"):
             t.add_column(c, justify="right")
         for m, d in vs.items():

@@ -18,7 +18,9 @@ instruction's target) is known. From those outcomes, per start state:
   the actor's pick and the oracle's is the critics' or the actor's fit to them;
   ``--soft-alpha`` adds that soft policy's argmax at other temperatures.
 
-The first decision only: the whole episode is eval's. Printed per level: each pick's target
+The first decision by default; ``--decision D`` measures the D-th instead, at the states where
+eval's ``--after-method`` episodes make it (their first D - 1 cycles run as eval runs them;
+episodes that lifted the target before are left out). Printed per level: each pick's target
 success (first-grasp TSR), grasp success and infeasible rate, the policy's agreement with the
 confidence pick, and policy - confidence as ``metrics.paired_difference`` computes eval's
 (pairs by (round, case), bootstrap over cases). Also each candidate's outcome by its confidence
@@ -82,6 +84,55 @@ def start_states(runner: LevelRunner, rounds: int, seed: int, loop=None):
     return rnd, case, prop
 
 
+def later_states(runner: LevelRunner, actor, rounds: int, seed: int, decision: int,
+                 method: str = "apeg"):
+    """Eval's ``method`` episodes at their ``decision``-th grasp (2: after one cycle), every
+    (round, case) that has not lifted its target before it: (round (M,), case (M,), proposals,
+    env states), the same keys, views and choices as eval's cycles (``LevelRunner._cycle``;
+    apeg: the ``actor``'s argmax, the other non-scanning methods: the confidence pick)."""
+    loop, agent = runner.loop, runner.agent
+    nbv_mode, choice, scan = METHODS[method]
+    if scan:
+        raise SystemExit(f"--after-method {method}: a scanning method's later starts are not "
+                         "supported (its views are fused from a scan)")
+    n = len(runner.scenes)
+    rnd, case = np.divmod(np.arange(rounds * n), n)
+    ids = episode_ids(rnd, case, n)
+    nbv = jnp.full(CHUNK, nbv_mode, jnp.int32)
+    rng = jax.random.PRNGKey(seed)
+
+    @jax.jit
+    def start(ids, cases):
+        keys = episode_keys(rng, ids)
+        st = jax.vmap(loop.env.reset_to)(keys, cases)
+        return st, jax.vmap(loop.propose)(st, keys, nbv)
+
+    @jax.jit
+    def cycle(st, prop, ids, k):
+        obs = loop.policy_obs(prop)
+        a = agent.greedy(actor, obs) if choice == "policy" else agent.most_confident(obs)
+        nxt = jax.vmap(loop.env.step)(st, jax.vmap(loop.action)(prop, a))
+        keys = episode_keys(jax.random.fold_in(rng, k + 1), ids)
+        return nxt, jax.vmap(loop.propose)(nxt, keys, nbv)
+
+    N = len(ids)
+    idx = np.concatenate([np.arange(N), np.full(-N % CHUNK, N - 1)]).astype(np.int32)
+    parts = []
+    for lo in range(0, len(idx), CHUNK):
+        ids_c = jnp.asarray(ids[idx[lo:lo + CHUNK]])
+        st, prop = start(ids_c, jnp.asarray(case[idx[lo:lo + CHUNK]], jnp.int32))
+        live = np.ones(CHUNK, bool)
+        for k in range(decision - 1):
+            st, prop = cycle(st, prop, ids_c, k)
+            live &= ~np.asarray(jax.device_get(st.done))
+        parts.append(jax.device_get((st, prop, live)))
+        console.log(f"{min(lo + CHUNK, N)}/{N} episodes run to decision {decision}")
+    st, prop, live = jax.tree_util.tree_map(lambda *a: np.concatenate(a)[:N], *parts)
+    keep = lambda x: x[live]  # noqa: E731
+    return (rnd[live], case[live], jax.tree_util.tree_map(keep, prop),
+            jax.tree_util.tree_map(keep, st))
+
+
 def read_record(path: str, levels) -> dict:
     """A ``grasp_headroom.json`` holding every one of ``levels``; a clear ``SystemExit``
     naming the file or the missing level otherwise (for the scripts that reuse its labels)."""
@@ -117,11 +168,11 @@ def recorded_outcomes(level: str, record: dict, prop):
             np.asarray(g["target"], bool)[order])
 
 
-def execute_all(runner: LevelRunner, case, prop, offset=None):
-    """Every valid candidate of every start executed alone from the case's start state:
-    (state index (G,), candidate (G,), outcome (G,), target lifted (G,)). ``offset`` (G, 3),
-    world m: added to each grasp's position (a pose error of that size, for
-    ``grasp_sensitivity.py``)."""
+def execute_all(runner: LevelRunner, case, prop, offset=None, states=None):
+    """Every valid candidate of every start executed alone from the case's start state (or
+    from ``states``, one env state a start: ``later_states``'): (state index (G,), candidate
+    (G,), outcome (G,), target lifted (G,)). ``offset`` (G, 3), world m: added to each grasp's
+    position (a pose error of that size, for ``grasp_sensitivity.py``)."""
     loop, env = runner.loop, runner.loop.env
     state, cand = np.nonzero(np.asarray(prop.mask))
     acts = jax.vmap(loop.action)(jax.tree_util.tree_map(lambda x: x[state], prop),
@@ -132,6 +183,10 @@ def execute_all(runner: LevelRunner, case, prop, offset=None):
     @jax.jit
     def grasp(keys, cases, act):
         st = jax.vmap(env.reset_to)(keys, cases)
+        return grasp_from(st, act)
+
+    @jax.jit
+    def grasp_from(st, act):
         out = jax.vmap(env.step)(st, act)
         return out.info["outcome"], out.metrics["target_success"] > 0
 
@@ -142,8 +197,10 @@ def execute_all(runner: LevelRunner, case, prop, offset=None):
     keys = jax.random.split(jax.random.PRNGKey(1), CHUNK)
     for lo in range(0, G + pad, CHUNK):
         sl = idx[lo:lo + CHUNK]
-        o, t = jax.device_get(grasp(keys, jnp.asarray(case[state[sl]], jnp.int32),
-                                    jax.tree_util.tree_map(lambda x: x[sl], acts)))
+        act = jax.tree_util.tree_map(lambda x: x[sl], acts)
+        o, t = jax.device_get(
+            grasp(keys, jnp.asarray(case[state[sl]], jnp.int32), act) if states is None
+            else grasp_from(jax.tree_util.tree_map(lambda x: x[state[sl]], states), act))
         outcome[lo:lo + CHUNK], target[lo:lo + CHUNK] = o, t
         console.log(f"{min(lo + CHUNK, G)}/{G} grasps")
     return state, cand, outcome[:G], target[:G]
@@ -263,9 +320,23 @@ def main(argv=None):
                         "argmax and the soft policy prior + Q / alpha are scored as picks too")
     p.add_argument("--soft-alpha", type=float, nargs="*", default=[], metavar="ALPHA",
                    help="with --critic, also the soft policy's argmax at these temperatures")
+    p.add_argument("--decision", type=int, default=1,
+                   help="the episodes' decision measured: 1 the first grasp, 2 the one after "
+                        "it (of the episodes that have not lifted the target yet), ...")
+    p.add_argument("--after-method", default="apeg", choices=sorted(METHODS),
+                   help="with --decision > 1: the method whose cycles lead there (apeg: the "
+                        "--policy's argmax)")
     p.add_argument("--out", default="runs/grasp_headroom")
     args = p.parse_args(argv)
+    if not 1 <= args.decision <= 10:
+        raise SystemExit(f"--decision {args.decision}: allowed 1 to 10 (eval's attempt limit)")
     record = read_record(args.outcomes, args.levels) if args.outcomes else None
+    for level in args.levels if record else ():
+        made = (record[level].get("decision", 1), record[level].get("after_method", "apeg"))
+        if made[0] != args.decision or (args.decision > 1 and made[1] != args.after_method):
+            raise SystemExit(f"--outcomes {args.outcomes}: its {level} record is of decision "
+                             f"{made[0]} after {made[1]}, not --decision {args.decision} "
+                             f"--after-method {args.after_method}")
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results, md = {}, []
@@ -277,6 +348,10 @@ def main(argv=None):
         rnd, case, prop = start_states(runner, args.rounds, args.seed)
         template = runner._actor_template(prop)
         actor = load_policy(cfg.policy_path, template)
+        states = None
+        if args.decision > 1:
+            rnd, case, prop, states = later_states(runner, actor, args.rounds, args.seed,
+                                                   args.decision, args.after_method)
         pol, conf, logits = choices(runner, actor, prop)
         values = None
         if args.critic:
@@ -284,10 +359,11 @@ def main(argv=None):
             values = critic_values(runner, critic, alpha, prop, args.soft_alpha)
         state, cand, outcome, target = (
             recorded_outcomes(level, record[level], prop) if record
-            else execute_all(runner, case, prop))
+            else execute_all(runner, case, prop, states=states))
         res = score(level, rnd, case, prop, pol, conf, logits, state, cand, outcome, target,
                     values)
         res["seconds"] = time.perf_counter() - t0
+        res["decision"], res["after_method"] = args.decision, args.after_method
         res["grasps"] = {"state": state.tolist(), "candidate": cand.tolist(),
                          "outcome": outcome.tolist(), "target": target.tolist(),
                          "round": rnd.tolist(), "case": case.tolist(),
@@ -295,7 +371,9 @@ def main(argv=None):
         results[level] = res
         atomic_write_text(out / "grasp_headroom.json",
                           json.dumps(results, indent=1, default=float) + "\n")
-        t = Table(title=f"{level}: the first decision of {res['starts']} starts ({args.rounds} "
+        which = ("the first decision" if args.decision == 1 else
+                 f"decision {args.decision} of {args.after_method}'s episodes")
+        t = Table(title=f"{level}: {which}, {res['starts']} starts ({args.rounds} "
                         f"rounds x {len(runner.scenes)} cases), {res['candidates']} candidates "
                         "executed; policy = confidence pick in "
                         f"{res['agreement']:.0%} of starts")
@@ -305,7 +383,8 @@ def main(argv=None):
             t.add_row(name, f"{r['target']:.3f}", f"{r['lift']:.3f}", f"{r['infeasible']:.3f}")
         console.print(t)
         d = res["policy_minus_confidence"]
-        line = (f"{level}: policy - confidence, first grasp: target {d['TSR'][0]:+.3f} "
+        at = "first grasp" if args.decision == 1 else f"grasp {args.decision}"
+        line = (f"{level}: policy - confidence, {at}: target {d['TSR'][0]:+.3f} "
                 f"[{d['TSR'][1]:+.3f}, {d['TSR'][2]:+.3f}], lift {d['GSR'][0]:+.3f} "
                 f"[{d['GSR'][1]:+.3f}, {d['GSR'][2]:+.3f}] ({d['pairs']} pairs, "
                 f"{d['clusters']} cases; {res['seconds']:.0f} s)")
@@ -315,7 +394,7 @@ def main(argv=None):
                  f"(target-lifting: {auc['policy_target']:.2f} / {auc['confidence_target']:.2f}; "
                  "0.5 = chance)")
         for n, dn in res["minus_confidence"].items():
-            line += (f"\n{level}: {n} - confidence, first grasp: target {dn['TSR'][0]:+.3f} "
+            line += (f"\n{level}: {n} - confidence, {at}: target {dn['TSR'][0]:+.3f} "
                      f"[{dn['TSR'][1]:+.3f}, {dn['TSR'][2]:+.3f}], lift {dn['GSR'][0]:+.3f} "
                      f"[{dn['GSR'][1]:+.3f}, {dn['GSR'][2]:+.3f}]; ranking AUC lift "
                      f"{auc[n + '_lift']:.2f}, target {auc[n + '_target']:.2f}")
