@@ -57,6 +57,19 @@ console = reports.console()
 CHUNK = 32  # grasps per compiled call (the last chunk padded): one compile per level
 
 
+def starter(loop, seed: int, nbv):
+    """Eval's episode start, jitted: (episode ids (B,), cases (B,)) -> (env states,
+    proposals), the keys ``episode_keys`` of ``seed``, the view rule ``nbv`` (B,)."""
+
+    @jax.jit
+    def start(ids, cases):
+        keys = episode_keys(jax.random.PRNGKey(seed), ids)
+        st = jax.vmap(loop.env.reset_to)(keys, cases)
+        return st, jax.vmap(loop.propose)(st, keys, nbv)
+
+    return start
+
+
 def start_states(runner: LevelRunner, rounds: int, seed: int, loop=None):
     """Eval's ``apeg`` starts of every (round, case): (round (N,), case (N,), proposals), in
     batches of ``CHUNK`` starts (the last padded; all at once needs ~28 GB for 300 starts).
@@ -67,18 +80,11 @@ def start_states(runner: LevelRunner, rounds: int, seed: int, loop=None):
     n = len(runner.scenes)
     rnd, case = np.divmod(np.arange(rounds * n), n)
     ids = episode_ids(rnd, case, n)
-    nbv = jnp.full(CHUNK, METHODS["apeg"][0], jnp.int32)
-
-    @jax.jit
-    def start(ids, cases):
-        keys = episode_keys(jax.random.PRNGKey(seed), ids)
-        st = jax.vmap(loop.env.reset_to)(keys, cases)
-        return jax.vmap(loop.propose)(st, keys, nbv)
-
+    start = starter(loop, seed, jnp.full(CHUNK, METHODS["apeg"][0], jnp.int32))
     N = len(ids)
     idx = np.concatenate([np.arange(N), np.full(-N % CHUNK, N - 1)]).astype(np.int32)
     parts = [jax.device_get(start(jnp.asarray(ids[idx[lo:lo + CHUNK]]),
-                                  jnp.asarray(case[idx[lo:lo + CHUNK]], jnp.int32)))
+                                  jnp.asarray(case[idx[lo:lo + CHUNK]], jnp.int32))[1])
              for lo in range(0, len(idx), CHUNK)]
     prop = jax.tree_util.tree_map(lambda *a: np.concatenate(a)[:N], *parts)
     return rnd, case, prop
@@ -100,12 +106,7 @@ def later_states(runner: LevelRunner, actor, rounds: int, seed: int, decision: i
     ids = episode_ids(rnd, case, n)
     nbv = jnp.full(CHUNK, nbv_mode, jnp.int32)
     rng = jax.random.PRNGKey(seed)
-
-    @jax.jit
-    def start(ids, cases):
-        keys = episode_keys(rng, ids)
-        st = jax.vmap(loop.env.reset_to)(keys, cases)
-        return st, jax.vmap(loop.propose)(st, keys, nbv)
+    start = starter(loop, seed, nbv)
 
     @jax.jit
     def cycle(st, prop, ids, k):
