@@ -20,7 +20,8 @@ instruction's target) is known. From those outcomes, per start state:
 
 The first decision by default; ``--decision D`` measures the D-th instead, at the states where
 eval's ``--after-method`` episodes make it (their first D - 1 cycles run as eval runs them;
-episodes that lifted the target before are left out). Printed per level: each pick's target
+episodes that lifted the target before are left out), and splits that decision's figures by the
+outcome of the attempt before it (``by_previous``). Printed per level: each pick's target
 success (first-grasp TSR), grasp success and infeasible rate, the policy's agreement with the
 confidence pick, and policy - confidence as ``metrics.paired_difference`` computes eval's
 (pairs by (round, case), bootstrap over cases). Also each candidate's outcome by its confidence
@@ -50,7 +51,7 @@ from apeg_mjx.dsac.agent import OBS_KEYS
 from apeg_mjx.env import FAILURE, INFEASIBLE, SUCCESS
 from apeg_mjx.io_utils import atomic_write_text
 from apeg_mjx.methods import METHODS
-from apeg_mjx.metrics import paired_difference
+from apeg_mjx.metrics import ATTEMPT_LETTERS, paired_difference
 from apeg_mjx.protocol import EvalConfig, LevelRunner, episode_ids, episode_keys, load_policy
 
 console = reports.console()
@@ -306,6 +307,32 @@ def score(level, rnd, case, prop, pol, conf, logits, state, cand, outcome, targe
             "minus_confidence": more}
 
 
+def by_previous(previous, state, cand, outcome, target, pol, conf) -> dict:
+    """At a later decision, per outcome letter of the attempt before it (``previous`` (N,),
+    ``env`` outcome codes of the states): the starts, their candidates' rates (target lifted,
+    any lifted, infeasible), the policy's, the confidence's and the oracle's lift over those
+    starts: whether what happened just before (an object removed, a failed grasp) changes how
+    graspable and how well ranked the next candidates are."""
+    lifts = outcome == SUCCESS
+    picked = {(int(s), int(c)): bool(x) for s, c, x in zip(state, cand, lifts)}
+    out = {}
+    for code in np.unique(previous):
+        ids = np.nonzero(previous == code)[0]
+        m = np.isin(state, ids)
+        if not m.any():
+            continue
+        starts = [i for i in ids if (state == i).any()]
+        out[ATTEMPT_LETTERS[int(code)]] = {
+            "starts": len(starts), "candidates": int(m.sum()),
+            "target": float((lifts & target)[m].mean()), "lift": float(lifts[m].mean()),
+            "infeasible": float((outcome[m] == INFEASIBLE).mean()),
+            "policy_lift": float(np.mean([picked.get((i, int(pol[i])), False) for i in starts])),
+            "confidence_lift": float(np.mean([picked.get((i, int(conf[i])), False)
+                                              for i in starts])),
+            "oracle_lift": float(np.mean([lifts[state == i].any() for i in starts]))}
+    return out
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--levels", nargs="+", default=["moderate"], choices=["moderate", "severe"])
@@ -363,6 +390,9 @@ def main(argv=None):
             else execute_all(runner, case, prop, states=states))
         res = score(level, rnd, case, prop, pol, conf, logits, state, cand, outcome, target,
                     values)
+        if states is not None:
+            res["by_previous"] = by_previous(np.asarray(states.info["outcome"]), state, cand,
+                                             outcome, target, pol, conf)
         res["seconds"] = time.perf_counter() - t0
         res["decision"], res["after_method"] = args.decision, args.after_method
         res["grasps"] = {"state": state.tolist(), "candidate": cand.tolist(),
@@ -407,6 +437,18 @@ def main(argv=None):
             rank.add_row(str(r["rank"]), str(r["grasps"]), f"{r['target']:.3f}",
                          f"{r['lift']:.3f}", f"{r['infeasible']:.3f}")
         console.print(rank)
+        if "by_previous" in res:
+            prev = Table(title=f"{level}: grasp {args.decision} by the outcome of the attempt "
+                               "before it (S: another object lifted, F: failed, I: infeasible)")
+            for c in ("before", "starts", "candidates", "target lifted", "any lifted",
+                      "infeasible", "policy's lift", "confidence's lift", "oracle's lift"):
+                prev.add_column(c, justify="right")
+            for k, r in res["by_previous"].items():
+                prev.add_row(k, str(r["starts"]), str(r["candidates"]),
+                             *(f"{r[c]:.3f}" for c in ("target", "lift", "infeasible",
+                                                       "policy_lift", "confidence_lift",
+                                                       "oracle_lift")))
+            console.print(prev)
         md += [f"## {level}", "", "| pick | target lifted | any lifted | infeasible |",
                "|---|---|---|---|"]
         md += [f"| {n} | {r['target']:.3f} | {r['lift']:.3f} | {r['infeasible']:.3f} |"

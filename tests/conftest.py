@@ -23,6 +23,17 @@ WARP = pytest.param("warp", marks=[pytest.mark.slow, NO_WARP])
 BACKENDS = ["c", pytest.param("jax", marks=pytest.mark.slow), WARP]
 
 
+# A test process peaks at about 6.3 GB (the quick evaluation's compile): a worker per core, at
+# most one per 8 GiB of memory.
+WORKER_MEMORY = 8 << 30
+
+
+def pytest_xdist_auto_num_workers(config):
+    """``-n auto``'s worker count: this machine's usable cores, capped by its memory."""
+    memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    return max(1, min(len(os.sched_getaffinity(0)), memory // WORKER_MEMORY))
+
+
 @pytest.fixture(scope="session")
 def catalog():
     from apeg_mjx.scene_gen.catalog import builtin_catalog
