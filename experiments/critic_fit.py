@@ -3,7 +3,8 @@ fit on executed outcomes, scored on cases it was not fitted on.
 
 Reads ``grasp_headroom.json`` (``experiments/grasp_headroom.py``: every valid candidate of eval's
 ``apeg`` starts executed alone, so each candidate's outcome is known) and recomputes the same
-starts (the same keys) with the policy's local cloud taken as each ``--cloud-radius`` says
+starts (the same keys; a ``--decision`` D record's: the states there of its episodes, which
+``--policy`` must reproduce) with the policy's local cloud taken as each ``--cloud-radius`` says
 (``LoopConfig.cloud_radius``: 0 = the grasp region's own points, as the shipped policy sees
 them; r > 0 = every observed point within r of the region's centre, neighbours and table
 included, the paper's "local point clouds around the target region"). Candidates do not depend
@@ -45,31 +46,38 @@ from apeg_mjx.env import SUCCESS
 from apeg_mjx.io_utils import atomic_write_text
 from apeg_mjx.loop import ClosedLoop
 from apeg_mjx.metrics import paired_difference
-from apeg_mjx.protocol import EvalConfig, LevelRunner
+from apeg_mjx.protocol import EvalConfig, LevelRunner, load_policy
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-from grasp_headroom import ranking_auc, read_record, recorded_outcomes, start_states  # noqa: E402
+from grasp_headroom import later_states, ranking_auc, read_record, recorded_outcomes, start_states  # noqa: E402
 
 console = reports.console()
 
 
 def labelled_starts(level: str, record: dict, radius: float, seed: int, points: int = 0,
-                    geometry: bool = False):
+                    geometry: bool = False, policy: str = "shipped"):
     """(policy observations (N, ...) as numpy, labels dict of (N, K) arrays, case (N,),
     proposals) of the headroom record's starts, the cloud as ``radius`` says (``points`` > 0:
     that many cloud points instead of the loop's), ``geometry``: the policy's input with
-    ``LoopConfig.grasp_geometry``. Raises if the recomputed starts' valid
+    ``LoopConfig.grasp_geometry``. A record of a later decision (``--decision`` D) is of the
+    states eval's episodes of its ``after_method`` reach there, with ``policy`` the actor that
+    made the record (``grasp_headroom.later_states``). Raises if the recomputed starts' valid
     candidates are not the record's executed ones."""
     rounds = max(record["grasps"]["round"]) + 1
+    decision, after = record.get("decision", 1), record.get("after_method", "apeg")
     runner = LevelRunner(load_cases(DEFAULT_CASES / level),
                          EvalConfig(levels=(level,), methods=("apeg",), rounds=rounds, impl="c",
-                                    seed=seed))
+                                    seed=seed, policy=policy))
     base = runner.loop
     loop = ClosedLoop(base.env, np.asarray(base.scores),
                       dataclasses.replace(base.cfg, cloud_radius=radius, grasp_geometry=geometry,
                                           cloud_points=points or base.cfg.cloud_points),
                       base.grid, base.grasp)
     _, case, prop = start_states(runner, rounds, seed, loop)
+    if decision > 1:
+        actor = load_policy(runner.cfg.policy_path, runner._actor_template(
+            jax.tree_util.tree_map(lambda x: x[:1], prop)))
+        _, case, prop, _ = later_states(runner, actor, rounds, seed, decision, after, loop)
     mask = np.asarray(prop.mask)
     state, cand, outcome, hit = recorded_outcomes(level, record, prop)
     lift, target = np.zeros(mask.shape, bool), np.zeros(mask.shape, bool)
@@ -171,6 +179,7 @@ def feature_fit(level, record, args, t):
     """The hand-made features' logistic regression, folds as the networks'; adds its row to
     ``t`` and returns its record."""
     _, lab, case, prop = labelled_starts(level, record, args.feature_radius, args.seed,
+                                         policy=args.policy,
                                          points=args.feature_points)
     X = grasp_features(prop)
     has = lab["valid"].any(1)
@@ -245,6 +254,9 @@ def main(argv=None):
     p.add_argument("--batch", type=int, default=16, help="starts per minibatch")
     p.add_argument("--lr", type=float, default=3e-4)
     p.add_argument("--seed", type=int, default=0, help="eval's noise seed the record was made with")
+    p.add_argument("--policy", default="shipped",
+                   help="the policy.msgpack the record was made with (its loop settings; for a "
+                        "record of a later --decision, also the choices that led there)")
     p.add_argument("--features", action="store_true",
                    help="also fit a logistic regression on hand-made grasp features (FEATURES)")
     p.add_argument("--feature-radius", type=float, default=0.1, metavar="M",
@@ -278,6 +290,7 @@ def main(argv=None):
         for radius in args.cloud_radius:
             t0 = time.perf_counter()
             obs, lab, case, _ = labelled_starts(level, record[level], radius, args.seed,
+                                                policy=args.policy,
                                                 geometry=args.grasp_geometry)
             has = lab["valid"].any(1)
             fold = case_folds(case, has, args.folds)

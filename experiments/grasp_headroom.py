@@ -92,11 +92,13 @@ def start_states(runner: LevelRunner, rounds: int, seed: int, loop=None):
 
 
 def later_states(runner: LevelRunner, actor, rounds: int, seed: int, decision: int,
-                 method: str = "apeg"):
+                 method: str = "apeg", observe=None):
     """Eval's ``method`` episodes at their ``decision``-th grasp (2: after one cycle), every
     (round, case) that has not lifted its target before it: (round (M,), case (M,), proposals,
     env states), the same keys, views and choices as eval's cycles (``LevelRunner._cycle``;
-    apeg: the ``actor``'s argmax, the other non-scanning methods: the confidence pick)."""
+    apeg: the ``actor``'s argmax, the other non-scanning methods: the confidence pick).
+    ``observe``: a ``ClosedLoop`` over the same env with another ``LoopConfig`` whose proposals
+    at those states (the same keys) are returned instead; the cycles still run as eval's."""
     loop, agent = runner.loop, runner.agent
     nbv_mode, choice, scan = METHODS[method]
     if scan:
@@ -117,6 +119,11 @@ def later_states(runner: LevelRunner, actor, rounds: int, seed: int, decision: i
         keys = episode_keys(jax.random.fold_in(rng, k + 1), ids)
         return nxt, jax.vmap(loop.propose)(nxt, keys, nbv)
 
+    @jax.jit
+    def reobserve(st, ids):  # the last cycle's keys
+        keys = episode_keys(jax.random.fold_in(rng, decision - 1), ids)
+        return jax.vmap(observe.propose)(st, keys, nbv)
+
     N = len(ids)
     idx = np.concatenate([np.arange(N), np.full(-N % CHUNK, N - 1)]).astype(np.int32)
     parts = []
@@ -127,6 +134,8 @@ def later_states(runner: LevelRunner, actor, rounds: int, seed: int, decision: i
         for k in range(decision - 1):
             st, prop = cycle(st, prop, ids_c, k)
             live &= ~np.asarray(jax.device_get(st.done))
+        if observe is not None:
+            prop = reobserve(st, ids_c)
         parts.append(jax.device_get((st, prop, live)))
         console.log(f"{min(lo + CHUNK, N)}/{N} episodes run to decision {decision}")
     st, prop, live = jax.tree_util.tree_map(lambda *a: np.concatenate(a)[:N], *parts)
