@@ -189,6 +189,28 @@ def test_headroom_scores_a_value_pick_over_valid_candidates_only():
     assert d["TSR"][0] == pytest.approx(0.5) and d["GSR"][0] == pytest.approx(0.5)
 
 
+def test_headroom_splits_a_later_decision_by_the_attempt_before_it():
+    """``by_previous``: per outcome of the attempt before, the starts with candidates, their
+    candidates' rates and the picks' and oracle's lift, counted by hand; a start without a
+    candidate is left out of its group."""
+    from apeg_mjx.env import INFEASIBLE
+
+    head = _load_script("grasp_headroom")
+    previous = np.array([SUCCESS, FAILURE, FAILURE, SUCCESS])  # start 3: no candidate
+    state, cand = np.array([0, 0, 1, 1, 1, 2]), np.array([0, 1, 0, 1, 2, 0])
+    outcome = np.array([FAILURE, SUCCESS, SUCCESS, FAILURE, INFEASIBLE, FAILURE])
+    target = np.array([False, False, True, False, False, False])
+    pol, conf = np.array([1, 1, 0, 0]), np.array([0, 0, 0, 0])
+    res = head.by_previous(previous, state, cand, outcome, target, pol, conf)
+    assert set(res) == {"S", "F"}
+    s, f = res["S"], res["F"]
+    assert (s["starts"], s["candidates"], s["target"], s["lift"]) == (1, 2, 0.0, 0.5)
+    assert (s["policy_lift"], s["confidence_lift"], s["oracle_lift"]) == (1.0, 0.0, 1.0)
+    assert (f["starts"], f["candidates"]) == (2, 4)
+    assert (f["target"], f["lift"], f["infeasible"]) == (0.25, 0.25, 0.25)
+    assert (f["policy_lift"], f["confidence_lift"], f["oracle_lift"]) == (0.0, 0.5, 0.5)
+
+
 def test_attempts_counts_each_attempt_and_the_first_difference_by_hand(tmp_path):
     from apeg_mjx.metrics import EPISODE_FIELDS, write_episodes
 
