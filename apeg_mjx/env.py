@@ -77,6 +77,11 @@ class EnvConfig:
     release_seconds: float = field(0.30, "simulated time after the gripper opens (arm at the "
                                    "lift pose), so that what it released or disturbed comes "
                                    "to rest before the next image")
+    settle_seconds: float = field(0.6, "most simulated time added after the release, a "
+                                  "release-long piece at a time while an object still moves "
+                                  "faster than settle_speed, so that the camera looks at a "
+                                  "pile at rest (0 = none)")
+    settle_speed: float = field(0.01, "speed under which an object is at rest, m/s")
     noslip_iterations: int = field(3, "iterations of MuJoCo's no-slip solver from the closing "
                                    "on (c backend; MJX has none): a pinched object does not "
                                    "creep out of the soft pad contacts")
@@ -112,6 +117,8 @@ class EnvConfig:
         for name in ("approach_seconds", "close_seconds", "lift_seconds", "hold_seconds",
                      "release_seconds"):
             check_range(f"EnvConfig.{name}", getattr(self, name), 0.01, 5.0)
+        check_range("EnvConfig.settle_seconds", self.settle_seconds, 0.0, 5.0)
+        check_range("EnvConfig.settle_speed", self.settle_speed, 1e-4, 1.0)
         check_choice("EnvConfig.motion_profile", self.motion_profile, MOTION_PROFILES)
         check_range("EnvConfig.noslip_iterations", self.noslip_iterations, 0, 100)
         check_range("EnvConfig.collision_checks", self.collision_checks, 1, 64)
@@ -292,6 +299,28 @@ class GraspEnv:
                             qvel=data.qvel.at[self.arm_vadr].set(0.0))
         return data, hit, held
 
+    def fastest_object_speed(self, data) -> jax.Array:
+        """The fastest object's linear speed, m/s (its free joint's, world frame)."""
+        v = data.qvel[self.object_vadr[:, None] + jnp.arange(3)]
+        return jnp.max(jnp.linalg.norm(v, axis=-1))
+
+    def _release(self, data, q_arm, active):
+        """The gripper open and the arm held at ``q_arm`` for ``release_seconds``, then for up
+        to ``settle_seconds`` more, a release-long piece at a time, while an object still moves
+        faster than ``settle_speed`` (only where ``active``): a pile disturbed by a grasp keeps
+        sliding after the release, and candidates planned on an image of it are stale by the
+        time the arm gets there. One piece's program serves every piece (one compile)."""
+        cfg = self.cfg
+        pieces = 1 + int(round(cfg.settle_seconds / cfg.release_seconds))
+
+        def piece(i, d):
+            run = active & ((i == 0) | (self.fastest_object_speed(d) > cfg.settle_speed))
+            nxt, _, _ = self._simulate(d, jnp.stack([q_arm, q_arm]),
+                                       [(cfg.release_seconds, GRIPPER_OPEN)], active=run)
+            return jax.tree_util.tree_map(lambda a, b: jnp.where(run, a, b), nxt, d)
+
+        return jax.lax.fori_loop(0, pieces, piece, data)
+
     def steps_of(self, seconds: float) -> int:
         """Physics steps of a simulated phase lasting ``seconds`` (at least one)."""
         return max(int(round(seconds / self.dt)), 1)
@@ -370,9 +399,7 @@ class GraspEnv:
         # The gripper opens above the scene and what it let go of (a failed grasp's object
         # held up, neighbours it disturbed) settles before the camera looks again, so that no
         # grasp is planned on an object in mid-air.
-        released, _, _ = self._simulate(d, jnp.stack([q_lift, q_lift]),
-                                        [(cfg.release_seconds, GRIPPER_OPEN)], active=feasible)
-        d = jax.tree_util.tree_map(lambda a, b: jnp.where(feasible, a, b), released, d)
+        d = self._release(d, q_lift, feasible)
         q_end = d.qpos[self.arm_qadr]
         d, _ = self._kinematic_move(d, q_end, action.view_q, check=False)
         # A non-finite (diverged) simulation: this env restarts its scene, counted.

@@ -25,7 +25,6 @@ held-out cases. Writes ``OUT/critic_fit.json`` and ``OUT/critic_fit.md``.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import itertools
 import json
 import pathlib
@@ -39,17 +38,14 @@ import optax
 from rich.table import Table
 
 from apeg_mjx import reports
-from apeg_mjx.cases import DEFAULT_CASES, load_cases
 from apeg_mjx.dsac.agent import OBS_KEYS
 from apeg_mjx.dsac.networks import GEOMETRY_FEATURES, GraspNet, grasp_geometry
 from apeg_mjx.env import SUCCESS
 from apeg_mjx.io_utils import atomic_write_text
-from apeg_mjx.loop import ClosedLoop
 from apeg_mjx.metrics import paired_difference
-from apeg_mjx.protocol import EvalConfig, LevelRunner, load_policy
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-from grasp_headroom import later_states, ranking_auc, read_record, recorded_outcomes, start_states  # noqa: E402
+from grasp_headroom import level_setup, ranking_auc, read_record, recorded_outcomes  # noqa: E402
 
 console = reports.console()
 
@@ -65,19 +61,10 @@ def labelled_starts(level: str, record: dict, radius: float, seed: int, points: 
     candidates are not the record's executed ones."""
     rounds = max(record["grasps"]["round"]) + 1
     decision, after = record.get("decision", 1), record.get("after_method", "apeg")
-    runner = LevelRunner(load_cases(DEFAULT_CASES / level),
-                         EvalConfig(levels=(level,), methods=("apeg",), rounds=rounds, impl="c",
-                                    seed=seed, policy=policy))
-    base = runner.loop
-    loop = ClosedLoop(base.env, np.asarray(base.scores),
-                      dataclasses.replace(base.cfg, cloud_radius=radius, grasp_geometry=geometry,
-                                          cloud_points=points or base.cfg.cloud_points),
-                      base.grid, base.grasp)
-    _, case, prop = start_states(runner, rounds, seed, loop)
-    if decision > 1:
-        actor = load_policy(runner.cfg.policy_path, runner._actor_template(
-            jax.tree_util.tree_map(lambda x: x[:1], prop)))
-        _, case, prop, _ = later_states(runner, actor, rounds, seed, decision, after, loop)
+    observe = {"cloud_radius": radius, "grasp_geometry": geometry} | (
+        {"cloud_points": points} if points else {})
+    _, _, (_, case, prop), _, loop = level_setup(level, rounds, policy, seed, observe=observe,
+                                                 decision=decision, after_method=after)
     mask = np.asarray(prop.mask)
     state, cand, outcome, hit = recorded_outcomes(level, record, prop)
     lift, target = np.zeros(mask.shape, bool), np.zeros(mask.shape, bool)

@@ -21,13 +21,14 @@ instruction's target) is known. From those outcomes, per start state:
 The first decision by default; ``--decision D`` measures the D-th instead, at the states where
 eval's ``--after-method`` episodes make it (their first D - 1 cycles run as eval runs them;
 episodes that lifted the target before are left out), and splits that decision's figures by the
-outcome of the attempt before it (``by_previous``). Printed per level: each pick's target
-success (first-grasp TSR), grasp success and infeasible rate, the policy's agreement with the
-confidence pick, and policy - confidence as ``metrics.paired_difference`` computes eval's
-(pairs by (round, case), bootstrap over cases). Also each candidate's outcome by its confidence
-rank, and how well the policy's logits and the confidence rank a start's candidates by outcome
-(pairwise, within each start: 0.5 = chance). Writes ``OUT/grasp_headroom.json`` (every
-candidate's outcome) and ``OUT/grasp_headroom.md``.
+outcome of the attempt before it (``by_previous``) and by whether the scene is at rest when the
+camera looks (``by_motion``: every figure again on each subset, ``--at-rest``). Printed per
+level: each pick's target success (first-grasp TSR), grasp success and infeasible rate, the
+policy's agreement with the confidence pick, and policy - confidence as
+``metrics.paired_difference`` computes eval's (pairs by (round, case), bootstrap over cases).
+Also each candidate's outcome by its confidence rank, and how well the policy's logits and the
+confidence rank a start's candidates by outcome (pairwise, within each start: 0.5 = chance).
+Writes ``OUT/grasp_headroom.json`` (every candidate's outcome) and ``OUT/grasp_headroom.md``.
 
     python experiments/grasp_headroom.py --levels moderate severe --rounds 2 --out runs/headroom
 """
@@ -35,6 +36,7 @@ candidate's outcome) and ``OUT/grasp_headroom.md``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import pathlib
 import time
@@ -50,6 +52,7 @@ from apeg_mjx.checkpoint import load_tree
 from apeg_mjx.dsac.agent import OBS_KEYS
 from apeg_mjx.env import FAILURE, INFEASIBLE, SUCCESS
 from apeg_mjx.io_utils import atomic_write_text
+from apeg_mjx.loop import ClosedLoop
 from apeg_mjx.methods import METHODS
 from apeg_mjx.metrics import ATTEMPT_LETTERS, paired_difference
 from apeg_mjx.protocol import EvalConfig, LevelRunner, episode_ids, episode_keys, load_policy
@@ -89,6 +92,32 @@ def start_states(runner: LevelRunner, rounds: int, seed: int, loop=None):
              for lo in range(0, len(idx), CHUNK)]
     prop = jax.tree_util.tree_map(lambda *a: np.concatenate(a)[:N], *parts)
     return rnd, case, prop
+
+
+def level_setup(level: str, rounds: int, policy: str, seed: int, threads: int = 0,
+                observe: dict | None = None, decision: int = 1, after_method: str = "apeg"):
+    """Eval's ``apeg`` runner of a level's packaged cases on the ``c`` backend, its policy
+    ``policy`` loaded, and the states measured: (runner, actor, (round (N,), case (N,),
+    proposals), env states or None, the loop that made the proposals). ``decision`` 1: the
+    starts (``start_states``); D > 1: the states ``after_method``'s episodes reach at their
+    D-th decision (``later_states``).
+    ``observe``: ``LoopConfig`` fields replaced for the returned proposals (another cloud; the
+    same candidates), the cycles still run as eval's."""
+    cfg = EvalConfig(levels=(level,), methods=("apeg",), rounds=rounds, impl="c",
+                     threads=threads, policy=policy, seed=seed)
+    runner = LevelRunner(load_cases(DEFAULT_CASES / level), cfg)
+    base = runner.loop
+    loop = base if not observe else ClosedLoop(
+        base.env, np.asarray(base.scores), dataclasses.replace(base.cfg, **observe), base.grid,
+        base.grasp)
+    rnd, case, prop = start_states(runner, rounds, seed, loop)
+    actor = load_policy(cfg.policy_path, runner._actor_template(
+        jax.tree_util.tree_map(lambda x: x[:1], prop)))
+    if decision == 1:
+        return runner, actor, (rnd, case, prop), None, loop
+    rnd, case, prop, states = later_states(runner, actor, rounds, seed, decision, after_method,
+                                           loop if observe else None)
+    return runner, actor, (rnd, case, prop), states, loop
 
 
 def later_states(runner: LevelRunner, actor, rounds: int, seed: int, decision: int,
@@ -316,6 +345,37 @@ def score(level, rnd, case, prop, pol, conf, logits, state, cand, outcome, targe
             "minus_confidence": more}
 
 
+def fastest_speeds(env, qvel):
+    """The fastest object's linear (m/s) and angular (rad/s) speed per state, from the states'
+    ``qvel`` (N, nv): how still the scene is when the camera looks (its free joints' velocities,
+    world frame)."""
+    qvel, vadr = np.asarray(qvel), np.asarray(env.object_vadr)
+    lin = np.stack([np.linalg.norm(qvel[:, a:a + 3], axis=1) for a in vadr], 1).max(1)
+    ang = np.stack([np.linalg.norm(qvel[:, a + 3:a + 6], axis=1) for a in vadr], 1).max(1)
+    return lin, ang
+
+
+def score_groups(groups: dict, level, rnd, case, prop, pol, conf, logits, state, cand, outcome,
+                 target, values=None) -> dict:
+    """``score`` over each group of starts (name: start indices (M,)): the same picks, rates,
+    ranking AUCs and paired differences on that subset alone; groups without a start left
+    out."""
+    values = values or {}
+    out = {}
+    for name, ids in groups.items():
+        ids = np.asarray(ids, int)
+        sel = np.isin(state, ids)
+        if not sel.any():
+            continue
+        renum = np.full(len(pol), -1)
+        renum[ids] = np.arange(len(ids))
+        sub = lambda x: np.asarray(x)[ids]  # noqa: E731
+        out[name] = score(level, rnd[ids], case[ids], jax.tree_util.tree_map(sub, prop),
+                          pol[ids], conf[ids], logits[ids], renum[state[sel]], cand[sel],
+                          outcome[sel], target[sel], {n: v[ids] for n, v in values.items()})
+    return out
+
+
 def by_previous(previous, state, cand, outcome, target, pol, conf) -> dict:
     """At a later decision, per outcome letter of the attempt before it (``previous`` (N,),
     ``env`` outcome codes of the states): the starts, their candidates' rates (target lifted,
@@ -363,6 +423,9 @@ def main(argv=None):
     p.add_argument("--after-method", default="apeg", choices=sorted(METHODS),
                    help="with --decision > 1: the method whose cycles lead there (apeg: the "
                         "--policy's argmax)")
+    p.add_argument("--at-rest", type=float, default=0.01, metavar="M/S",
+                   help="with --decision > 1: a state whose fastest object is at most this "
+                        "fast is at rest (by_motion splits the decision's figures by it)")
     p.add_argument("--out", default="runs/grasp_headroom")
     args = p.parse_args(argv)
     if not 1 <= args.decision <= 10:
@@ -379,16 +442,9 @@ def main(argv=None):
     results, md = {}, []
     for level in args.levels:
         t0 = time.perf_counter()
-        cfg = EvalConfig(levels=(level,), methods=("apeg",), rounds=args.rounds, impl="c",
-                         threads=args.threads, policy=args.policy, seed=args.seed)
-        runner = LevelRunner(load_cases(DEFAULT_CASES / level), cfg)
-        rnd, case, prop = start_states(runner, args.rounds, args.seed)
-        template = runner._actor_template(prop)
-        actor = load_policy(cfg.policy_path, template)
-        states = None
-        if args.decision > 1:
-            rnd, case, prop, states = later_states(runner, actor, args.rounds, args.seed,
-                                                   args.decision, args.after_method)
+        runner, actor, (rnd, case, prop), states, _ = level_setup(
+            level, args.rounds, args.policy, args.seed, args.threads, decision=args.decision,
+            after_method=args.after_method)
         pol, conf, logits = choices(runner, actor, prop)
         values = None
         if args.critic:
@@ -402,6 +458,13 @@ def main(argv=None):
         if states is not None:
             res["by_previous"] = by_previous(np.asarray(states.info["outcome"]), state, cand,
                                              outcome, target, pol, conf)
+            speed = fastest_speeds(runner.loop.env, states.data.qvel)[0]
+            res["by_motion"] = score_groups(
+                {"at rest": np.nonzero(speed <= args.at_rest)[0],
+                 "moving": np.nonzero(speed > args.at_rest)[0]},
+                level, rnd, case, prop, pol, conf, logits, state, cand, outcome, target, values)
+            for r in res["by_motion"].values():
+                r.pop("by_rank")
         res["seconds"] = time.perf_counter() - t0
         res["decision"], res["after_method"] = args.decision, args.after_method
         res["grasps"] = {"state": state.tolist(), "candidate": cand.tolist(),
@@ -458,6 +521,22 @@ def main(argv=None):
                                                        "policy_lift", "confidence_lift",
                                                        "oracle_lift")))
             console.print(prev)
+            mot = Table(title=f"{level}: grasp {args.decision} by how still the scene is when "
+                              f"the camera looks (at rest: no object faster than "
+                              f"{args.at_rest:g} m/s)")
+            names = ["policy", *(values or {})]
+            for c in ("scene", "starts", "candidates", "oracle's lift", "confidence's lift",
+                      *(f"{n}'s lift" for n in names), "AUC lift: confidence",
+                      *(f"AUC {n}" for n in names)):
+                mot.add_column(c, justify="right")
+            for k, r in res["by_motion"].items():
+                ra, auc = r["rates"], r["ranking_auc"]
+                mot.add_row(k, str(r["starts"]), str(r["candidates"]),
+                            f"{ra['oracle']['lift']:.3f}", f"{ra['confidence']['lift']:.3f}",
+                            *(f"{ra[n]['lift']:.3f}" for n in names),
+                            f"{auc['confidence_lift']:.2f}",
+                            *(f"{auc[n + '_lift']:.2f}" for n in names))
+            console.print(mot)
         md += [f"## {level}", "", "| pick | target lifted | any lifted | infeasible |",
                "|---|---|---|---|"]
         md += [f"| {n} | {r['target']:.3f} | {r['lift']:.3f} | {r['infeasible']:.3f} |"

@@ -24,19 +24,17 @@ import numpy as np
 from rich.table import Table
 
 from apeg_mjx import reports
-from apeg_mjx.cases import DEFAULT_CASES, load_cases
 from apeg_mjx.env import FAILURE, SUCCESS
 from apeg_mjx.io_utils import atomic_write_text
-from apeg_mjx.protocol import EvalConfig, LevelRunner, load_policy
 
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
 from grasp_headroom import (  # noqa: E402
     choices,
     later_states,
+    level_setup,
     ranking_auc,
     read_record,
     recorded_outcomes,
-    start_states,
 )
 
 console = reports.console()
@@ -56,11 +54,8 @@ def main(argv=None):
     record = read_record(args.outcomes, [args.level])[args.level]
     if record.get("decision", 1) != 2 or record.get("after_method", "apeg") != "apeg":
         raise SystemExit(f"--outcomes {args.outcomes}: not a --decision 2 record after apeg")
-    cfg = EvalConfig(levels=(args.level,), methods=("apeg",), rounds=args.rounds, impl="c",
-                     policy=args.policy, seed=args.seed)
-    runner = LevelRunner(load_cases(DEFAULT_CASES / args.level), cfg)
-    rnd1, case1, prop1 = start_states(runner, args.rounds, args.seed)
-    actor = load_policy(cfg.policy_path, runner._actor_template(prop1))
+    runner, actor, (rnd1, case1, prop1), _, _ = level_setup(args.level, args.rounds,
+                                                            args.policy, args.seed)
     first, _, _ = choices(runner, actor, prop1)  # apeg's first grasp at each start
     at = {(int(r), int(c)): i for i, (r, c) in enumerate(zip(rnd1, case1))}
     rnd, case, prop, st = later_states(runner, actor, args.rounds, args.seed, 2, "apeg")

@@ -16,16 +16,12 @@ import json
 import pathlib
 import sys
 
-import numpy as np
-
 from apeg_mjx import reports
-from apeg_mjx.cases import DEFAULT_CASES, load_cases
 from apeg_mjx.io_utils import atomic_write_text
 from apeg_mjx.methods import METHODS
-from apeg_mjx.protocol import EvalConfig, LevelRunner, load_policy
 
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
-from grasp_headroom import later_states, start_states  # noqa: E402
+from grasp_headroom import fastest_speeds, level_setup  # noqa: E402
 
 console = reports.console()
 
@@ -43,18 +39,11 @@ def main(argv=None):
     args = p.parse_args(argv)
     if not 2 <= args.decision <= 10:
         raise SystemExit(f"--decision {args.decision}: allowed 2 to 10")
-    # apeg among the methods: the runner's networks are then --policy's (a confidence method
-    # ignores them)
-    cfg = EvalConfig(levels=(args.level,), methods=("apeg",), rounds=args.rounds,
-                     impl="c", policy=args.policy, seed=args.seed)
-    runner = LevelRunner(load_cases(DEFAULT_CASES / args.level), cfg)
-    _, _, prop = start_states(runner, args.rounds, args.seed)
-    actor = load_policy(cfg.policy_path, runner._actor_template(prop))
-    rnd, case, _, st = later_states(runner, actor, args.rounds, args.seed, args.decision,
-                                    args.method)
-    qvel, vadr = np.asarray(st.data.qvel), np.asarray(runner.loop.env.object_vadr)
-    lin = np.stack([np.linalg.norm(qvel[:, a:a + 3], axis=1) for a in vadr], 1).max(1)
-    ang = np.stack([np.linalg.norm(qvel[:, a + 3:a + 6], axis=1) for a in vadr], 1).max(1)
+    # apeg's runner: its networks are --policy's (a confidence method ignores them)
+    runner, _, (rnd, case, _), st, _ = level_setup(args.level, args.rounds, args.policy,
+                                                   args.seed, decision=args.decision,
+                                                   after_method=args.method)
+    lin, ang = fastest_speeds(runner.loop.env, st.data.qvel)
     shares = {f"{t:g}": float((lin > t).mean()) for t in args.thresholds}
     console.print(f"{args.level}, decision {args.decision} of {args.method}'s episodes: "
                   f"{len(lin)} states; fastest object per state, m/s: "

@@ -211,6 +211,44 @@ def test_headroom_splits_a_later_decision_by_the_attempt_before_it():
     assert (f["policy_lift"], f["confidence_lift"], f["oracle_lift"]) == (0.0, 0.5, 0.5)
 
 
+def test_headroom_scores_each_group_of_starts_alone():
+    """``score_groups``: a group's figures are those of its starts alone (rates and ranking
+    counted by hand), a group of every start is the whole record's ``score``, and the state
+    indices are renumbered within the group."""
+    from typing import NamedTuple
+
+    head = _load_script("grasp_headroom")
+
+    class Prop(NamedTuple):
+        mask: np.ndarray
+        score: np.ndarray
+
+    prop = Prop(np.array([[1, 1, 0], [1, 1, 1], [1, 0, 0]], bool),
+                np.array([[0.9, 0.5, 0.0], [0.8, 0.9, 0.1], [0.7, 0.0, 0.0]]))
+    state, cand = np.array([0, 0, 1, 1, 1, 2]), np.array([0, 1, 0, 1, 2, 0])
+    outcome = np.array([FAILURE, SUCCESS, SUCCESS, FAILURE, FAILURE, FAILURE])
+    target = np.array([False, False, True, False, False, False])
+    pol, conf = np.array([1, 0, 0]), np.array([0, 1, 0])
+    logits = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.5], [0.0, 0.0, 0.0]])
+    rnd, case = np.zeros(3, int), np.arange(3)
+    args = (rnd, case, prop, pol, conf, logits, state, cand, outcome, target)
+    res = head.score_groups({"a": [0, 2], "b": [1], "all": [0, 1, 2], "none": []}, "moderate",
+                            *args)
+    assert set(res) == {"a", "b", "all"}
+    a, b = res["a"], res["b"]
+    assert (a["starts"], a["candidates"], b["starts"], b["candidates"]) == (2, 3, 1, 3)
+    assert a["rates"]["policy"]["lift"] == 0.5 and a["rates"]["confidence"]["lift"] == 0.0
+    assert a["rates"]["oracle"]["lift"] == 0.5 and a["rates"]["oracle"]["target"] == 0.0
+    assert b["rates"]["policy"]["target"] == 1.0 and b["rates"]["confidence"]["lift"] == 0.0
+    # start 0: the lifting candidate 1 above the failing 0 by the policy, below by the score;
+    # start 1: the lifting 0 above both failing ones by the policy, above one by the score
+    assert a["ranking_auc"]["policy_lift"] == 1.0 and a["ranking_auc"]["confidence_lift"] == 0.0
+    assert b["ranking_auc"]["policy_lift"] == 1.0 and b["ranking_auc"]["confidence_lift"] == 0.5
+    whole = head.score("moderate", *args)
+    assert res["all"]["rates"] == whole["rates"]
+    assert res["all"]["ranking_auc"] == whole["ranking_auc"]
+
+
 def test_attempts_counts_each_attempt_and_the_first_difference_by_hand(tmp_path):
     from apeg_mjx.metrics import EPISODE_FIELDS, write_episodes
 

@@ -242,6 +242,40 @@ def test_unreachable_grasp_is_infeasible_and_nan_resets_only_its_env(box_env, vi
     assert bool(out.done[1]) and not bool(out.done[0])
 
 
+def test_the_release_waits_until_the_scene_is_at_rest():
+    """After the release piece, the env keeps simulating a release-long piece at a time while
+    an object moves faster than ``settle_speed``, up to ``settle_seconds``: a box thrown up at
+    4 m/s (in the air about 0.82 s) ends at rest after the first piece end that finds it so,
+    a box at rest gets the release alone, and an inactive env is left as it was (c backend)."""
+    from apeg_mjx.env import EnvConfig
+
+    release = EnvConfig().release_seconds
+    batched = _box_env("c", settle_seconds=4 * release)
+    env = batched.env
+    state = batched.reset(jax.random.split(jax.random.PRNGKey(0), 2))
+    vz = int(env.object_vadr[0]) + 2
+    data = state.data.replace(qvel=state.data.qvel.at[0, vz].set(4.0))
+    q_arm = data.qpos[:, env.arm_qadr]
+
+    def release_of(active):
+        return jax.jit(jax.vmap(env._release))(data, q_arm, jnp.asarray(active))
+
+    out = release_of([True, True])
+    speed = np.asarray(jax.vmap(env.fastest_object_speed)(out))
+    pieces = np.asarray(out.time - data.time) / release
+    np.testing.assert_allclose(pieces, np.round(pieces), atol=1e-6)
+    assert int(round(pieces[1])) == 1 and speed[1] <= env.cfg.settle_speed
+    assert 3 <= int(round(pieces[0])) < 5 and speed[0] <= env.cfg.settle_speed
+    # one piece short of that, the box was still moving
+    short = _box_env("c", settle_seconds=(round(pieces[0]) - 2) * release).env
+    before = jax.jit(jax.vmap(short._release))(data, q_arm, jnp.ones(2, bool))
+    assert float(short.fastest_object_speed(jax.tree_util.tree_map(lambda x: x[0], before))) \
+        > env.cfg.settle_speed
+    idle = release_of([False, False])
+    for x, y in zip(jax.tree_util.tree_leaves(idle), jax.tree_util.tree_leaves(data)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
 def test_scene_bank_holds_arrangements_of_one_object_set():
     from apeg_mjx.env import scene_bank
     from apeg_mjx.scene_gen.scene import SceneConfig, SceneGenerationError, generate_scene
