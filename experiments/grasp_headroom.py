@@ -26,9 +26,11 @@ camera looks (``by_motion``: every figure again on each subset, ``--at-rest``). 
 level: each pick's target success (first-grasp TSR), grasp success and infeasible rate, the
 policy's agreement with the confidence pick, and policy - confidence as
 ``metrics.paired_difference`` computes eval's (pairs by (round, case), bootstrap over cases).
-Also each candidate's outcome by its confidence rank, and how well the policy's logits and the
-confidence rank a start's candidates by outcome (pairwise, within each start: 0.5 = chance).
-Writes ``OUT/grasp_headroom.json`` (every candidate's outcome) and ``OUT/grasp_headroom.md``.
+Also each candidate's outcome by its confidence rank, how the rest of a start's candidates are
+ranked where the policy's pick lifted and where it failed (``after_pick``), and how well the
+policy's logits and the confidence rank a start's candidates by outcome (pairwise, within each
+start: 0.5 = chance). Writes ``OUT/grasp_headroom.json`` (every candidate's outcome) and
+``OUT/grasp_headroom.md``.
 
     python experiments/grasp_headroom.py --levels moderate severe --rounds 2 --out runs/headroom
 """
@@ -376,6 +378,25 @@ def score_groups(groups: dict, level, rnd, case, prop, pol, conf, logits, state,
     return out
 
 
+def ranking_after_pick(pick, state, cand, outcome, valid, values: dict) -> dict:
+    """Within-start ranking AUC (lift) of the candidates other than ``pick`` (N,), per value
+    (name: (N, K)), over the starts where the pick lifted an object and where it did not:
+    whether a ranking that chose a failing grasp still orders the rest of that start (what a
+    later decision after a failure inherits), or is less informative exactly there."""
+    N, K = valid.shape
+    out = np.full((N, K), -1)
+    out[state, cand] = outcome
+    lift = out == SUCCESS
+    picked_lift = lift[np.arange(N), pick]
+    rest = valid & (out >= 0) & (np.arange(K)[None, :] != pick[:, None])
+    res = {}
+    for name, m in (("pick lifted", picked_lift), ("pick failed", ~picked_lift & valid.any(1))):
+        res[name] = {"starts": int(m.sum()), "candidates": int(rest[m].sum()),
+                     "lift": float(lift[m][rest[m]].mean()) if rest[m].any() else float("nan")}
+        res[name] |= {f"auc_{n}": ranking_auc(v[m], lift[m], rest[m]) for n, v in values.items()}
+    return res
+
+
 def by_previous(previous, state, cand, outcome, target, pol, conf) -> dict:
     """At a later decision, per outcome letter of the attempt before it (``previous`` (N,),
     ``env`` outcome codes of the states): the starts, their candidates' rates (target lifted,
@@ -455,6 +476,10 @@ def main(argv=None):
             else execute_all(runner, case, prop, states=states))
         res = score(level, rnd, case, prop, pol, conf, logits, state, cand, outcome, target,
                     values)
+        valid = np.asarray(prop.mask)
+        res["after_pick"] = ranking_after_pick(
+            pol, state, cand, outcome, valid,
+            {"policy": logits, "confidence": np.asarray(prop.score), **(values or {})})
         if states is not None:
             res["by_previous"] = by_previous(np.asarray(states.info["outcome"]), state, cand,
                                              outcome, target, pol, conf)
@@ -509,6 +534,16 @@ def main(argv=None):
             rank.add_row(str(r["rank"]), str(r["grasps"]), f"{r['target']:.3f}",
                          f"{r['lift']:.3f}", f"{r['infeasible']:.3f}")
         console.print(rank)
+        aft = Table(title=f"{level}: the rest of a start's candidates, ranked (AUC, lift), by "
+                          "whether the policy's pick lifted")
+        names = [k[4:] for k in next(iter(res["after_pick"].values())) if k.startswith("auc_")]
+        for c in ("policy's pick", "starts", "other candidates", "their lift",
+                  *(f"AUC {n}" for n in names)):
+            aft.add_column(c, justify="right")
+        for k, r in res["after_pick"].items():
+            aft.add_row(k, str(r["starts"]), str(r["candidates"]), f"{r['lift']:.3f}",
+                        *(f"{r['auc_' + n]:.2f}" for n in names))
+        console.print(aft)
         if "by_previous" in res:
             prev = Table(title=f"{level}: grasp {args.decision} by the outcome of the attempt "
                                "before it (S: another object lifted, F: failed, I: infeasible)")

@@ -249,6 +249,25 @@ def test_headroom_scores_each_group_of_starts_alone():
     assert res["all"]["ranking_auc"] == whole["ranking_auc"]
 
 
+def test_headroom_ranks_the_rest_of_a_start_by_whether_its_pick_lifted():
+    """``ranking_after_pick``: the picked candidate left out, the rest of each start ranked
+    per value, over the starts whose pick lifted and those whose pick failed (by hand)."""
+    head = _load_script("grasp_headroom")
+    valid = np.array([[1, 1, 0], [1, 1, 1], [1, 0, 0]], bool)
+    state, cand = np.array([0, 0, 1, 1, 1, 2]), np.array([0, 1, 0, 1, 2, 0])
+    outcome = np.array([FAILURE, SUCCESS, SUCCESS, FAILURE, FAILURE, FAILURE])
+    pick = np.array([1, 1, 0])  # start 0's pick lifted; starts 1 and 2 picked a failing one
+    good = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.5], [0.0, 0.0, 0.0]])
+    bad = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
+    res = head.ranking_after_pick(pick, state, cand, outcome, valid, {"good": good, "bad": bad})
+    lifted, failed = res["pick lifted"], res["pick failed"]
+    assert (lifted["starts"], lifted["candidates"], lifted["lift"]) == (1, 1, 0.0)
+    assert np.isnan(lifted["auc_good"])  # one other candidate: no pair to rank
+    # start 1's rest: candidate 0 lifts, 2 fails; start 2 has no other candidate
+    assert (failed["starts"], failed["candidates"], failed["lift"]) == (2, 2, 0.5)
+    assert (failed["auc_good"], failed["auc_bad"]) == (1.0, 0.0)
+
+
 def test_attempts_counts_each_attempt_and_the_first_difference_by_hand(tmp_path):
     from apeg_mjx.metrics import EPISODE_FIELDS, write_episodes
 
