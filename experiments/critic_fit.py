@@ -11,13 +11,16 @@ included, the paper's "local point clouds around the target region"). Candidates
 on the cloud, so every input sees the same candidates and outcomes.
 
 For each input and ``--prior``, the actor's network (``GraspNet``, with the confidence as a
-residual prior where ``--prior`` > 0) is fitted by binary cross-entropy to "an object was lifted"
-on the valid candidates, in ``--folds`` folds by case: fitted on the other folds' cases, scored
-on the fold's. Printed per level, pooled over folds, at each of ``--steps``: the within-start
-ranking AUC of a lifting candidate over a failing one (0.5 = chance; the confidence's beside
-it), and the first grasp that the fitted argmax would make (target lifted, any lifted), against
-the confidence pick and the oracle. The scores at every step are printed, none selected on the
-held-out cases. Writes ``OUT/critic_fit.json`` and ``OUT/critic_fit.md``.
+residual prior where ``--prior`` > 0) is fitted by binary cross-entropy to "an object was
+lifted" on the valid candidates, in ``--folds`` folds by case: fitted on the other folds' cases,
+scored on the fold's. Printed per level, pooled over folds, at each of ``--steps``: the within-
+start ranking AUC of a lifting candidate over a failing one (0.5 = chance; the confidence's
+beside it), and the first grasp that the fitted argmax would make (target lifted, any lifted),
+against the confidence pick and the oracle; also the ranking of the hard starts' candidates
+(those whose confidence pick failed, that pick left out: the starts a later decision inherits),
+and with ``--train-share`` each fold fitted on a share of the other folds' cases (a learning
+curve in arrangements). The scores at every step are printed, none selected on the held-out
+cases. Writes ``OUT/critic_fit.json`` and ``OUT/critic_fit.md``.
 
     python experiments/critic_fit.py --headroom runs/hr10/grasp_headroom.json --out runs/cfit
 """
@@ -154,6 +157,25 @@ def fit_fold(obs, y, valid, train, test, prior: float, steps, batch: int, lr: fl
     return out, losses
 
 
+def hard_start_auc(values, lab, rows) -> float:
+    """Ranking AUC (lift) over the starts whose confidence pick failed, its pick left out: how
+    a fit orders the candidates of the starts that reach a later decision after a failure."""
+    valid, lift = lab["valid"][rows], lab["lift"][rows]
+    k = np.argmax(np.where(valid, lab["score"][rows], -np.inf), 1)
+    hard = ~lift[np.arange(len(rows)), k]
+    rest = valid & (np.arange(valid.shape[1])[None, :] != k[:, None])
+    return ranking_auc(values[hard], lift[hard], rest[hard])
+
+
+def training_cases(train, case, share: float, seed: int) -> np.ndarray:
+    """The starts of ``train`` whose case is in a random ``share`` of its cases (at least one):
+    a learning curve in the number of arrangements fitted on."""
+    cases = np.unique(case[train])
+    n = max(int(round(share * len(cases))), 1)
+    keep = np.random.default_rng(seed).permutation(cases)[:n]
+    return train[np.isin(case[train], keep)]
+
+
 def case_folds(case, has, folds: int) -> np.ndarray:
     """(N,) fold of each start: its case's, cases dealt to folds in a fixed random order; -1
     for starts without a candidate."""
@@ -182,11 +204,13 @@ def feature_fit(level, record, args, t):
     _, weights = fit_logistic(X[everything], lab["lift"][everything].astype(float))
     row = {"auc_lift": ranking_auc(held[rows], lab["lift"][rows], lab["valid"][rows]),
            "auc_target": ranking_auc(held[rows], lab["target"][rows], lab["valid"][rows]),
+           "auc_lift_hard": hard_start_auc(held[rows], lab, rows),
            "pick": pick_rates(held[rows], lab, rows),
            "minus_confidence": pick_vs_confidence(held[rows], lab, rows, case, level),
            "weights_per_unit": dict(zip(FEATURES + ("bias",), weights.tolist()))}
-    t.add_row(f"features ({args.feature_radius:g})", "", "", "", "", f"{row['auc_lift']:.3f}",
-              f"{row['auc_target']:.3f}", f"{row['pick'][0]:.3f}", f"{row['pick'][1]:.3f}",
+    t.add_row(f"features ({args.feature_radius:g})", "", "", "", "", "",
+              f"{row['auc_lift']:.3f}", f"{row['auc_lift_hard']:.3f}", f"{row['auc_target']:.3f}",
+              f"{row['pick'][0]:.3f}", f"{row['pick'][1]:.3f}",
               paired(row))
     d = row["minus_confidence"]
     console.print(f"{level}: feature fit - confidence pick, first grasp: target "
@@ -256,6 +280,9 @@ def main(argv=None):
                         "output with this gain (0 = none)")
     p.add_argument("--no-encoder", action="store_true",
                    help="GraspNet.encoder=False: only the feature path and the prior")
+    p.add_argument("--train-share", type=float, nargs="+", default=[1.0], metavar="S",
+                   help="fit each fold on this share of the other folds' cases (a learning "
+                        "curve in arrangements)")
     p.add_argument("--skip-networks", action="store_true", help="only the feature fit")
     p.add_argument("--out", default="runs/critic_fit")
     args = p.parse_args(argv)
@@ -271,8 +298,9 @@ def main(argv=None):
                         f"fold's ({args.folds} folds by case)"
                         + (", networks with the grasp geometry" if args.grasp_geometry else "")
                         + (", no encoder" if args.no_encoder else ""))
-        for c in ("cloud radius m", "prior", "path", "step", "train BCE", "held-out AUC lift",
-                  "AUC target", "pick: target", "pick: lift", "target - confidence pick"):
+        for c in ("cloud radius m", "prior", "path", "cases fitted", "step", "train BCE",
+                  "held-out AUC lift", "AUC lift, hard starts", "AUC target", "pick: target",
+                  "pick: lift", "target - confidence pick"):
             t.add_column(c, justify="right")
         for radius in args.cloud_radius:
             t0 = time.perf_counter()
@@ -291,16 +319,21 @@ def main(argv=None):
                        "confidence_pick": pick_rates(conf[rows], lab, rows),
                        "oracle_target": float(lab["target"][rows].any(1).mean()),
                        "oracle_lift": float((lab["lift"] | lab["target"])[rows].any(1).mean()),
+                       "confidence_auc_lift_hard": hard_start_auc(conf[rows], lab, rows),
                        "starts": int(has.sum()), "candidates": int(lab["valid"].sum())}
                 results[level] = {"reference": ref, "fits": []}
-                t.add_row("confidence", "", "", "", "", f"{ref['confidence_auc_lift']:.3f}",
+                t.add_row("confidence", "", "", "", "", "", f"{ref['confidence_auc_lift']:.3f}",
+                          f"{ref['confidence_auc_lift_hard']:.3f}",
                           f"{ref['confidence_auc_target']:.3f}",
                           f"{ref['confidence_pick'][0]:.3f}", f"{ref['confidence_pick'][1]:.3f}")
-            for prior, path in itertools.product(args.prior, args.feature_path):
+            for prior, path, share in itertools.product(args.prior, args.feature_path,
+                                                        args.train_share):
                 held = {s: np.zeros(lab["valid"].shape, np.float32) for s in steps}
-                train_loss = []
+                train_loss, fitted_cases = [], []
                 for f in range(args.folds):
                     tr, te = np.nonzero(has & (fold != f))[0], np.nonzero(has & (fold == f))[0]
+                    tr = training_cases(tr, case, share, seed=f)
+                    fitted_cases.append(len(np.unique(case[tr])))
                     vals, losses = fit_fold(obs, lab["lift"], lab["valid"], tr, te, prior, steps,
                                             args.batch, args.lr, seed=f, path=path,
                                             encoder=not args.no_encoder)
@@ -313,14 +346,18 @@ def main(argv=None):
                     tl = np.mean([ls[max(s - 50, 0):s] for ls in train_loss]) if s else float("nan")
                     row = {"cloud_radius": radius, "prior": prior, "step": s,
                            "feature_path": path, "encoder": not args.no_encoder,
+                           "train_share": share, "train_cases": float(np.mean(fitted_cases)),
+                           "auc_lift_hard": hard_start_auc(v, lab, rows),
                            "grasp_geometry": args.grasp_geometry, "train_bce": float(tl),
                            "auc_lift": ranking_auc(v, lab["lift"][rows], lab["valid"][rows]),
                            "auc_target": ranking_auc(v, lab["target"][rows], lab["valid"][rows]),
                            "pick": pick_rates(v, lab, rows),
                            "minus_confidence": pick_vs_confidence(v, lab, rows, case, level)}
                     results[level]["fits"].append(row)
-                    t.add_row(f"{radius:g}", f"{prior:g}", f"{path:g}", str(s), f"{tl:.3f}",
-                              f"{row['auc_lift']:.3f}", f"{row['auc_target']:.3f}",
+                    t.add_row(f"{radius:g}", f"{prior:g}", f"{path:g}",
+                              f"{row['train_cases']:.1f}", str(s), f"{tl:.3f}",
+                              f"{row['auc_lift']:.3f}", f"{row['auc_lift_hard']:.3f}",
+                              f"{row['auc_target']:.3f}",
                               f"{row['pick'][0]:.3f}", f"{row['pick'][1]:.3f}", paired(row))
             console.log(f"{level} radius {radius:g}: {time.perf_counter() - t0:.0f} s")
             atomic_write_text(out / "critic_fit.json",
@@ -334,20 +371,24 @@ def main(argv=None):
                      f"{ref['oracle_target']:.3f}, lift {ref['oracle_lift']:.3f}")
         console.print(t)
         md += [f"## {level}", "", t.caption, "",
-               "| cloud radius m | prior | path | step | train BCE | AUC lift | AUC target |"
-               " pick: target | pick: lift | target - confidence pick |",
-               "|---|---|---|---|---|---|---|---|---|---|",
-               f"| confidence | | | | | {ref['confidence_auc_lift']:.3f} | "
+               "| cloud radius m | prior | path | cases fitted | step | train BCE | AUC lift | "
+               "AUC lift, hard starts | AUC target | pick: target | pick: lift | "
+               "target - confidence pick |",
+               "|---|---|---|---|---|---|---|---|---|---|---|---|",
+               f"| confidence | | | | | | {ref['confidence_auc_lift']:.3f} | "
+               f"{ref['confidence_auc_lift_hard']:.3f} | "
                f"{ref['confidence_auc_target']:.3f} | {ref['confidence_pick'][0]:.3f} | "
                f"{ref['confidence_pick'][1]:.3f} | |"]
         md += [f"| {r['cloud_radius']:g} | {r['prior']:g} | {r.get('feature_path', 0):g} | "
-               f"{r['step']} | {r['train_bce']:.3f} | "
-               f"{r['auc_lift']:.3f} | {r['auc_target']:.3f} | {r['pick'][0]:.3f} | "
-               f"{r['pick'][1]:.3f} | {paired(r)} |" for r in results[level]["fits"]]
+               f"{r['train_cases']:.1f} | {r['step']} | {r['train_bce']:.3f} | "
+               f"{r['auc_lift']:.3f} | {r['auc_lift_hard']:.3f} | {r['auc_target']:.3f} | "
+               f"{r['pick'][0]:.3f} | {r['pick'][1]:.3f} | {paired(r)} |"
+               for r in results[level]["fits"]]
         if args.features:
             r = results[level]["features"]
-            md += [f"| features ({args.feature_radius:g} m, logistic) | | | | | "
-                   f"{r['auc_lift']:.3f} | {r['auc_target']:.3f} | {r['pick'][0]:.3f} | "
+            md += [f"| features ({args.feature_radius:g} m, logistic) | | | | | | "
+                   f"{r['auc_lift']:.3f} | {r['auc_lift_hard']:.3f} | "
+                   f"{r['auc_target']:.3f} | {r['pick'][0]:.3f} | "
                    f"{r['pick'][1]:.3f} | {paired(r)} |", "",
                    "Feature fit - confidence pick (paired, bootstrap over cases): target "
                    "{:+.3f} [{:+.3f}, {:+.3f}], lift {:+.3f} [{:+.3f}, {:+.3f}]".format(

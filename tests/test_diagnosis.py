@@ -128,6 +128,19 @@ def test_critic_probes_against_hand_counts():
     valid = np.array([[True, True, True], [True, True, False]])
     # start 0: 3 > 2 wins, 1 < 2 loses; start 1: a tie counts half; start 1's third is masked.
     assert auc(np.array([[3.0, 2, 1], [5.0, 5, 9]]), good, valid) == (1 + 0 + 0.5) / 3
+    # hard starts: start 0's confidence pick (candidate 0) failed, start 1's lifted; start 0's
+    # rest ranked: candidate 1 lifts, 2 fails
+    lab = {"valid": valid, "score": np.array([[0.9, 0.5, 0.1], [0.9, 0.1, 0.0]]),
+           "lift": np.array([[False, True, False], [True, False, False]])}
+    rows = np.arange(2)
+    assert fit.hard_start_auc(np.array([[9.0, 1, 2], [0, 0, 0]]), lab, rows) == 0.0
+    assert fit.hard_start_auc(np.array([[-9.0, 2, 1], [0, 0, 0]]), lab, rows) == 1.0
+    # a share of the training starts' cases, whole cases, at least one
+    train, case = np.arange(6), np.array([0, 0, 1, 1, 2, 2])
+    part = fit.training_cases(train, case, 0.34, seed=0)
+    assert len(part) == 2 and len(set(case[part])) == 1
+    assert fit.training_cases(train, case, 1.0, seed=0).tolist() == train.tolist()
+    assert len(set(case[fit.training_cases(train, case, 0.01, seed=0)])) == 1
     rng = np.random.default_rng(0)
     X = rng.normal(size=(4000, 2))
     y = (rng.random(4000) < 1 / (1 + np.exp(-(X @ [1.5, -1.0] + 0.5)))).astype(float)
