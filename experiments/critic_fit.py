@@ -19,8 +19,9 @@ beside it), and the first grasp that the fitted argmax would make (target lifted
 against the confidence pick and the oracle; also the ranking of the hard starts' candidates
 (those whose confidence pick failed, that pick left out: the starts a later decision inherits),
 and with ``--train-share`` each fold fitted on a share of the other folds' cases (a learning
-curve in arrangements). The scores at every step are printed, none selected on the held-out
-cases. Writes ``OUT/critic_fit.json`` and ``OUT/critic_fit.md``.
+curve in arrangements), ``--more-headroom`` adding other case sets' records to every fit. The
+scores at every step are printed, none selected on the held-out cases. Writes
+``OUT/critic_fit.json`` and ``OUT/critic_fit.md``.
 
     python experiments/critic_fit.py --headroom runs/hr10/grasp_headroom.json --out runs/cfit
 """
@@ -67,7 +68,8 @@ def labelled_starts(level: str, record: dict, radius: float, seed: int, points: 
     observe = {"cloud_radius": radius, "grasp_geometry": geometry} | (
         {"cloud_points": points} if points else {})
     _, _, (_, case, prop), _, loop = level_setup(level, rounds, policy, seed, observe=observe,
-                                                 decision=decision, after_method=after)
+                                                 decision=decision, after_method=after,
+                                                 cases=record.get("cases"))
     mask = np.asarray(prop.mask)
     state, cand, outcome, hit = recorded_outcomes(level, record, prop)
     lift, target = np.zeros(mask.shape, bool), np.zeros(mask.shape, bool)
@@ -77,6 +79,31 @@ def labelled_starts(level: str, record: dict, radius: float, seed: int, points: 
     return ({k: np.asarray(obs[k]) for k in OBS_KEYS},
             {"lift": lift, "target": target, "valid": mask, "score": np.asarray(prop.score)},
             np.asarray(case), prop)
+
+
+def labelled_set(level: str, record: dict, more: list, radius: float, seed: int,
+                 points: int = 0, geometry: bool = False, policy: str = "shipped"):
+    """``labelled_starts`` of ``record`` followed by those of each record of ``more`` (other
+    case sets, their case numbers offset by 1000 a record): (observations, labels, case (N,),
+    proposals, scored (N,) bool: the first record's starts, the only ones held out and
+    scored; the others only join every fold's fit)."""
+    parts = [labelled_starts(level, r, radius, seed, points, geometry, policy)
+             for r in [record, *more]]
+    cat = lambda *a: np.concatenate(a)  # noqa: E731
+    obs = jax.tree_util.tree_map(cat, *(p[0] for p in parts))
+    lab = jax.tree_util.tree_map(cat, *(p[1] for p in parts))
+    case = cat(*(p[2] + 1000 * i for i, p in enumerate(parts)))
+    prop = jax.tree_util.tree_map(lambda *a: cat(*map(np.asarray, a)), *(p[3] for p in parts))
+    scored = cat(*(np.full(len(p[2]), i == 0) for i, p in enumerate(parts)))
+    return obs, lab, case, prop, scored
+
+
+def set_folds(case, has, scored, folds: int) -> np.ndarray:
+    """``case_folds`` of the scored starts; -2 for the others with a candidate (fitted in every
+    fold, never held out)."""
+    fold = case_folds(case, has & scored, folds)
+    fold[has & ~scored] = -2
+    return fold
 
 
 FEATURES = ("confidence", "most confident", "width", *GEOMETRY_FEATURES, "candidates")
@@ -184,29 +211,29 @@ def case_folds(case, has, folds: int) -> np.ndarray:
     return np.array([fold_of.get(c, -1) if h else -1 for c, h in zip(case, has)])
 
 
-def feature_fit(level, record, args, t):
+def feature_fit(level, record, more, args, t):
     """The hand-made features' logistic regression, folds as the networks'; adds its row to
     ``t`` and returns its record."""
-    _, lab, case, prop = labelled_starts(level, record, args.feature_radius, args.seed,
-                                         policy=args.policy,
-                                         points=args.feature_points)
+    _, lab, case, prop, scored = labelled_set(level, record, more, args.feature_radius,
+                                              args.seed, policy=args.policy,
+                                              points=args.feature_points)
     X = grasp_features(prop)
     has = lab["valid"].any(1)
-    fold = case_folds(case, has, args.folds)
+    fold = set_folds(case, has, scored, args.folds)
     held = np.zeros(lab["valid"].shape)
     for f in range(args.folds):
         tr = (fold != f)[:, None] & lab["valid"] & has[:, None]
         te = np.nonzero(fold == f)[0]
         predict, _ = fit_logistic(X[tr], lab["lift"][tr].astype(float))
         held[te] = predict(X[te].reshape(-1, X.shape[-1])).reshape(len(te), -1)
-    rows = np.nonzero(has)[0]
+    rows = np.nonzero(has & scored)[0]
     everything = lab["valid"] & has[:, None]
     _, weights = fit_logistic(X[everything], lab["lift"][everything].astype(float))
     row = {"auc_lift": ranking_auc(held[rows], lab["lift"][rows], lab["valid"][rows]),
            "auc_target": ranking_auc(held[rows], lab["target"][rows], lab["valid"][rows]),
            "auc_lift_hard": hard_start_auc(held[rows], lab, rows),
            "pick": pick_rates(held[rows], lab, rows),
-           "minus_confidence": pick_vs_confidence(held[rows], lab, rows, case, level),
+           "minus_confidence": pick_vs_confidence(held[rows], lab, rows, case[scored], level),
            "weights_per_unit": dict(zip(FEATURES + ("bias",), weights.tolist()))}
     t.add_row(f"features ({args.feature_radius:g})", "", "", "", "", "",
               f"{row['auc_lift']:.3f}", f"{row['auc_lift_hard']:.3f}", f"{row['auc_target']:.3f}",
@@ -280,6 +307,9 @@ def main(argv=None):
                         "output with this gain (0 = none)")
     p.add_argument("--no-encoder", action="store_true",
                    help="GraspNet.encoder=False: only the feature path and the prior")
+    p.add_argument("--more-headroom", nargs="*", default=[], metavar="JSON",
+                   help="grasp_headroom.json records of other case sets (--cases): their starts "
+                        "join every fold's fit and are never scored")
     p.add_argument("--train-share", type=float, nargs="+", default=[1.0], metavar="S",
                    help="fit each fold on this share of the other folds' cases (a learning "
                         "curve in arrangements)")
@@ -287,6 +317,8 @@ def main(argv=None):
     p.add_argument("--out", default="runs/critic_fit")
     args = p.parse_args(argv)
     record = read_record(args.headroom, args.levels)
+    extra = [read_record(path, args.levels) for path in args.more_headroom]
+    more = {lv: [r[lv] for r in extra] for lv in args.levels}
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     steps = sorted(set(args.steps))
@@ -304,14 +336,14 @@ def main(argv=None):
             t.add_column(c, justify="right")
         for radius in args.cloud_radius:
             t0 = time.perf_counter()
-            obs, lab, case, _ = labelled_starts(level, record[level], radius, args.seed,
-                                                policy=args.policy,
-                                                geometry=args.grasp_geometry)
+            obs, lab, case, _, scored = labelled_set(level, record[level], more[level], radius,
+                                                     args.seed, policy=args.policy,
+                                                     geometry=args.grasp_geometry)
             has = lab["valid"].any(1)
-            fold = case_folds(case, has, args.folds)
+            fold = set_folds(case, has, scored, args.folds)
             if radius == args.cloud_radius[0]:
                 conf = lab["score"]
-                rows = np.nonzero(has)[0]
+                rows = np.nonzero(has & scored)[0]
                 ref = {"confidence_auc_lift": ranking_auc(conf[rows], lab["lift"][rows],
                                                           lab["valid"][rows]),
                        "confidence_auc_target": ranking_auc(conf[rows], lab["target"][rows],
@@ -340,7 +372,7 @@ def main(argv=None):
                     for s in steps:
                         held[s][te] = vals[s]
                     train_loss.append(losses)
-                rows = np.nonzero(has)[0]
+                rows = np.nonzero(has & scored)[0]
                 for s in steps:
                     v = held[s][rows]
                     tl = np.mean([ls[max(s - 50, 0):s] for ls in train_loss]) if s else float("nan")
@@ -352,7 +384,8 @@ def main(argv=None):
                            "auc_lift": ranking_auc(v, lab["lift"][rows], lab["valid"][rows]),
                            "auc_target": ranking_auc(v, lab["target"][rows], lab["valid"][rows]),
                            "pick": pick_rates(v, lab, rows),
-                           "minus_confidence": pick_vs_confidence(v, lab, rows, case, level)}
+                           "minus_confidence": pick_vs_confidence(v, lab, rows, case[scored],
+                                                                  level)}
                     results[level]["fits"].append(row)
                     t.add_row(f"{radius:g}", f"{prior:g}", f"{path:g}",
                               f"{row['train_cases']:.1f}", str(s), f"{tl:.3f}",
@@ -363,7 +396,7 @@ def main(argv=None):
             atomic_write_text(out / "critic_fit.json",
                               json.dumps(results, indent=1, default=float) + "\n")
         if args.features:
-            results[level]["features"] = feature_fit(level, record[level], args, t)
+            results[level]["features"] = feature_fit(level, record[level], more[level], args, t)
             atomic_write_text(out / "critic_fit.json",
                               json.dumps(results, indent=1, default=float) + "\n")
         ref = results[level]["reference"]

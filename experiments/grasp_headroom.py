@@ -1,9 +1,9 @@
 """What a better grasp choice can add: every candidate of the start view executed, and the
 picks of the policy, the confidence, a random candidate and an oracle scored on the outcomes.
 
-On the packaged cases of each level, for ``--rounds`` rounds, the start of each case as eval's
-episodes see it (the same episode keys, so the same depth noise and candidates). Every
-valid candidate is then executed alone from that start state on the ``c`` backend, so each
+On the packaged cases of each level (or ``--cases``), for ``--rounds`` rounds, the start of each
+case as eval's episodes see it (the same episode keys, so the same depth noise and candidates).
+Every valid candidate is then executed alone from that start state on the ``c`` backend, so each
 candidate's outcome (lifted / failed / infeasible, and whether the lifted object is the
 instruction's target) is known. From those outcomes, per start state:
 
@@ -97,8 +97,10 @@ def start_states(runner: LevelRunner, rounds: int, seed: int, loop=None):
 
 
 def level_setup(level: str, rounds: int, policy: str, seed: int, threads: int = 0,
-                observe: dict | None = None, decision: int = 1, after_method: str = "apeg"):
-    """Eval's ``apeg`` runner of a level's packaged cases on the ``c`` backend, its policy
+                observe: dict | None = None, decision: int = 1, after_method: str = "apeg",
+                cases: str | None = None):
+    """Eval's ``apeg`` runner of a level's packaged cases (or the case files in ``cases``,
+    made by ``eval --make-cases``) on the ``c`` backend, its policy
     ``policy`` loaded, and the states measured: (runner, actor, (round (N,), case (N,),
     proposals), env states or None, the loop that made the proposals). ``decision`` 1: the
     starts (``start_states``); D > 1: the states ``after_method``'s episodes reach at their
@@ -107,7 +109,7 @@ def level_setup(level: str, rounds: int, policy: str, seed: int, threads: int = 
     same candidates), the cycles still run as eval's."""
     cfg = EvalConfig(levels=(level,), methods=("apeg",), rounds=rounds, impl="c",
                      threads=threads, policy=policy, seed=seed)
-    runner = LevelRunner(load_cases(DEFAULT_CASES / level), cfg)
+    runner = LevelRunner(load_cases(cases or DEFAULT_CASES / level), cfg)
     base = runner.loop
     loop = base if not observe else ClosedLoop(
         base.env, np.asarray(base.scores), dataclasses.replace(base.cfg, **observe), base.grid,
@@ -444,6 +446,9 @@ def main(argv=None):
     p.add_argument("--after-method", default="apeg", choices=sorted(METHODS),
                    help="with --decision > 1: the method whose cycles lead there (apeg: the "
                         "--policy's argmax)")
+    p.add_argument("--cases", metavar="DIR",
+                   help="the case files of one level (eval --make-cases DIR/LEVEL) instead of "
+                        "the packaged ones; with one --levels")
     p.add_argument("--at-rest", type=float, default=0.01, metavar="M/S",
                    help="with --decision > 1: a state whose fastest object is at most this "
                         "fast is at rest (by_motion splits the decision's figures by it)")
@@ -451,6 +456,9 @@ def main(argv=None):
     args = p.parse_args(argv)
     if not 1 <= args.decision <= 10:
         raise SystemExit(f"--decision {args.decision}: allowed 1 to 10 (eval's attempt limit)")
+    if args.cases and len(args.levels) != 1:
+        raise SystemExit(f"--cases {args.cases}: one level's case files; give one --levels, "
+                         f"not {args.levels}")
     record = read_record(args.outcomes, args.levels) if args.outcomes else None
     for level in args.levels if record else ():
         made = (record[level].get("decision", 1), record[level].get("after_method", "apeg"))
@@ -465,7 +473,7 @@ def main(argv=None):
         t0 = time.perf_counter()
         runner, actor, (rnd, case, prop), states, _ = level_setup(
             level, args.rounds, args.policy, args.seed, args.threads, decision=args.decision,
-            after_method=args.after_method)
+            after_method=args.after_method, cases=args.cases)
         pol, conf, logits = choices(runner, actor, prop)
         values = None
         if args.critic:
@@ -492,6 +500,7 @@ def main(argv=None):
                 r.pop("by_rank")
         res["seconds"] = time.perf_counter() - t0
         res["decision"], res["after_method"] = args.decision, args.after_method
+        res["cases"] = args.cases
         res["grasps"] = {"state": state.tolist(), "candidate": cand.tolist(),
                          "outcome": outcome.tolist(), "target": target.tolist(),
                          "round": rnd.tolist(), "case": case.tolist(),
