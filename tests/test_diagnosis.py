@@ -141,6 +141,12 @@ def test_critic_probes_against_hand_counts():
     assert len(part) == 2 and len(set(case[part])) == 1
     assert fit.training_cases(train, case, 1.0, seed=0).tolist() == train.tolist()
     assert len(set(case[fit.training_cases(train, case, 0.01, seed=0)])) == 1
+    # another case set's starts (not scored) are fitted in every fold, never held out
+    has = np.array([True, True, True, True, True, False])
+    scored = np.array([True, True, True, True, False, False])
+    fold = fit.set_folds(case, has, scored, folds=2)
+    assert fold[4] == -2 and fold[5] == -1 and set(fold[:4]) == {0, 1}
+    assert fold[0] == fold[1] and fold[2] == fold[3]  # by case
     rng = np.random.default_rng(0)
     X = rng.normal(size=(4000, 2))
     y = (rng.random(4000) < 1 / (1 + np.exp(-(X @ [1.5, -1.0] + 0.5)))).astype(float)
