@@ -349,12 +349,12 @@ def score(level, rnd, case, prop, pol, conf, logits, state, cand, outcome, targe
             "minus_confidence": more}
 
 
-def fastest_speeds(env, qvel):
-    """The fastest object's linear (m/s) and angular (rad/s) speed per state, from the states'
-    ``qvel`` (N, nv): how still the scene is when the camera looks (its free joints' velocities,
-    world frame)."""
-    qvel, vadr = np.asarray(qvel), np.asarray(env.object_vadr)
-    lin = np.stack([np.linalg.norm(qvel[:, a:a + 3], axis=1) for a in vadr], 1).max(1)
+def fastest_speeds(env, data):
+    """The fastest object's linear (m/s, ``GraspEnv.fastest_object_speed``: the env's own rest
+    test) and angular (rad/s) speed per state of the batch ``data``: how still the scene is
+    when the camera looks (free joints' velocities, world frame)."""
+    lin = np.asarray(jax.jit(jax.vmap(env.fastest_object_speed))(data))
+    qvel, vadr = np.asarray(data.qvel), np.asarray(env.object_vadr)
     ang = np.stack([np.linalg.norm(qvel[:, a + 3:a + 6], axis=1) for a in vadr], 1).max(1)
     return lin, ang
 
@@ -491,7 +491,7 @@ def main(argv=None):
         if states is not None:
             res["by_previous"] = by_previous(np.asarray(states.info["outcome"]), state, cand,
                                              outcome, target, pol, conf)
-            speed = fastest_speeds(runner.loop.env, states.data.qvel)[0]
+            speed = fastest_speeds(runner.loop.env, states.data)[0]
             res["by_motion"] = score_groups(
                 {"at rest": np.nonzero(speed <= args.at_rest)[0],
                  "moving": np.nonzero(speed > args.at_rest)[0]},

@@ -43,7 +43,7 @@ def main(argv=None):
     runner, _, (rnd, case, _), st, _ = level_setup(args.level, args.rounds, args.policy,
                                                    args.seed, decision=args.decision,
                                                    after_method=args.method)
-    lin, ang = fastest_speeds(runner.loop.env, st.data.qvel)
+    lin, ang = fastest_speeds(runner.loop.env, st.data)
     shares = {f"{t:g}": float((lin > t).mean()) for t in args.thresholds}
     console.print(f"{args.level}, decision {args.decision} of {args.method}'s episodes: "
                   f"{len(lin)} states; fastest object per state, m/s: "
