@@ -309,17 +309,24 @@ class GraspEnv:
         to ``settle_seconds`` more, a release-long piece at a time, while an object still moves
         faster than ``settle_speed`` (only where ``active``): a pile disturbed by a grasp keeps
         sliding after the release, and candidates planned on an image of it are stale by the
-        time the arm gets there. One piece's program serves every piece (one compile)."""
+        time the arm gets there. One piece's program serves every piece (one compile); a
+        batch stops simulating once none of its envs moves."""
         cfg = self.cfg
         pieces = 1 + int(round(cfg.settle_seconds / cfg.release_seconds))
 
-        def piece(i, d):
-            run = active & ((i == 0) | (self.fastest_object_speed(d) > cfg.settle_speed))
+        def runs(i, d):
+            moving = self.fastest_object_speed(d) > cfg.settle_speed
+            return active & (i < pieces) & ((i == 0) | moving)
+
+        def piece(carry):
+            i, d = carry
+            run = runs(i, d)
             nxt, _, _ = self._simulate(d, jnp.stack([q_arm, q_arm]),
                                        [(cfg.release_seconds, GRIPPER_OPEN)], active=run)
-            return jax.tree_util.tree_map(lambda a, b: jnp.where(run, a, b), nxt, d)
+            return i + 1, jax.tree_util.tree_map(lambda a, b: jnp.where(run, a, b), nxt, d)
 
-        return jax.lax.fori_loop(0, pieces, piece, data)
+        # A while loop, not a fixed count: batched, it ends once no env is still moving.
+        return jax.lax.while_loop(lambda c: runs(*c), piece, (jnp.int32(0), data))[1]
 
     def steps_of(self, seconds: float) -> int:
         """Physics steps of a simulated phase lasting ``seconds`` (at least one)."""
