@@ -127,6 +127,33 @@ def grasp_features(prop) -> np.ndarray:
                            np.asarray(geo), np.log1p(count)[..., None]], -1).astype(np.float64)
 
 
+SHAPE_FEATURES = ("closing along the long axis", "off centre along the long axis",
+                  "approach along the thin axis", "pinch below the top")
+
+
+def shape_features(prop) -> np.ndarray:
+    """(N, K, 4) each grasp against its object's shape (``SHAPE_FEATURES``), from the grasp
+    region's own points (``prop`` made with ``cloud_radius`` 0): with e1 >= e2 >= e3 the
+    principal axes of the region's points, |closing axis . e1|, |(pinch - centroid) . e1| over
+    the points' spread along e1 (unit-free), |approach axis . e3|, and the region's highest
+    point minus the pinch point's height (m). Object-generic, unlike which object it is."""
+    cloud, m = np.asarray(prop.cloud, np.float64), np.asarray(prop.cloud_mask)
+    pos = np.asarray(prop.pos, np.float64) - np.asarray(prop.centre, np.float64)[:, None]
+    rot = np.asarray(prop.rot, np.float64)
+    n = np.maximum(m.sum(1), 1)[:, None]
+    mean = (cloud * m[..., None]).sum(1) / n
+    d = (cloud - mean[:, None]) * m[..., None]
+    val, vec = np.linalg.eigh(np.einsum("nci,ncj->nij", d, d) / n[..., None])
+    e1, e3 = vec[..., 2], vec[..., 0]  # eigh: ascending
+    spread = np.sqrt(np.maximum(val[:, 2], 1e-8))[:, None]
+    top = np.where(m, cloud[..., 2], -np.inf).max(1)
+    top = np.where(np.isfinite(top), top, 0.0)
+    return np.stack([np.abs(np.einsum("nki,ni->nk", rot[..., 1], e1)),
+                     np.abs(np.einsum("nki,ni->nk", pos - mean[:, None], e1)) / spread,
+                     np.abs(np.einsum("nki,ni->nk", rot[..., 2], e3)),
+                     top[:, None] - pos[..., 2]], -1)
+
+
 def fit_logistic(X, y, l2: float = 1.0, iterations: int = 30):
     """Weights (F + 1,) of an L2-regularised logistic regression (Newton's method) on
     standardised features; returns a function giving logits of new rows."""
@@ -213,11 +240,18 @@ def case_folds(case, has, folds: int) -> np.ndarray:
 
 def feature_fit(level, record, more, args, t):
     """The hand-made features' logistic regression, folds as the networks'; adds its row to
-    ``t`` and returns its record."""
+    ``t`` and returns its record. With other case sets (``more``), also fitted on every start
+    of the first set and scored on each other set's (``transfer``: does the ranking carry to
+    other objects?)."""
     _, lab, case, prop, scored = labelled_set(level, record, more, args.feature_radius,
                                               args.seed, policy=args.policy,
                                               points=args.feature_points)
-    X = grasp_features(prop)
+    X, names = grasp_features(prop), FEATURES
+    if args.shape_features:
+        _, own, _, region, _ = labelled_set(level, record, more, 0.0, args.seed,
+                                            policy=args.policy, points=args.feature_points)
+        assert np.array_equal(own["valid"], lab["valid"]), "the starts' candidates differ"
+        X, names = np.concatenate([X, shape_features(region)], -1), FEATURES + SHAPE_FEATURES
     has = lab["valid"].any(1)
     fold = set_folds(case, has, scored, args.folds)
     held = np.zeros(lab["valid"].shape)
@@ -234,7 +268,9 @@ def feature_fit(level, record, more, args, t):
            "auc_lift_hard": hard_start_auc(held[rows], lab, rows),
            "pick": pick_rates(held[rows], lab, rows),
            "minus_confidence": pick_vs_confidence(held[rows], lab, rows, case[scored], level),
-           "weights_per_unit": dict(zip(FEATURES + ("bias",), weights.tolist()))}
+           "features": list(names),
+           "weights_per_unit": dict(zip(names + ("bias",), weights.tolist())),
+           "transfer": transfer(X, lab, case, has & scored)}
     t.add_row(f"features ({args.feature_radius:g})", "", "", "", "", "",
               f"{row['auc_lift']:.3f}", f"{row['auc_lift_hard']:.3f}", f"{row['auc_target']:.3f}",
               f"{row['pick'][0]:.3f}", f"{row['pick'][1]:.3f}",
@@ -244,7 +280,32 @@ def feature_fit(level, record, more, args, t):
                   f"{d['target'][0]:+.3f} [{d['target'][1]:+.3f}, {d['target'][2]:+.3f}], lift "
                   f"{d['lift'][0]:+.3f} [{d['lift'][1]:+.3f}, {d['lift'][2]:+.3f}] "
                   f"({d['pairs']} starts, {d['cases']} cases)")
+    for i, r in enumerate(row["transfer"], 1):
+        console.print(f"{level}: features fitted on the first set, scored on set {i} "
+                      f"({r['starts']} starts): AUC lift {r['auc_lift']:.3f} (confidence "
+                      f"{r['confidence_auc_lift']:.3f}), hard starts {r['auc_lift_hard']:.3f} "
+                      f"({r['confidence_auc_lift_hard']:.3f})")
     return row
+
+
+def transfer(X, lab, case, fitted) -> list[dict]:
+    """The logistic fit on the ``fitted`` starts' candidates, scored on each other case set's
+    starts (``labelled_set``'s case offsets of 1000): ranking AUC overall and at the hard
+    starts, with the confidence's beside them."""
+    tr = fitted[:, None] & lab["valid"]
+    predict, _ = fit_logistic(X[tr], lab["lift"][tr].astype(float))
+    out = []
+    for i in range(1, int(case.max()) // 1000 + 1):
+        rows = np.nonzero((case // 1000 == i) & lab["valid"].any(1))[0]
+        v = predict(X[rows].reshape(-1, X.shape[-1])).reshape(len(rows), -1)
+        conf = lab["score"][rows]
+        out.append({"starts": len(rows),
+                    "auc_lift": ranking_auc(v, lab["lift"][rows], lab["valid"][rows]),
+                    "auc_lift_hard": hard_start_auc(v, lab, rows),
+                    "confidence_auc_lift": ranking_auc(conf, lab["lift"][rows],
+                                                       lab["valid"][rows]),
+                    "confidence_auc_lift_hard": hard_start_auc(conf, lab, rows)})
+    return out
 
 
 def pick_vs_confidence(values, lab, rows, case, level: str) -> dict:
@@ -297,6 +358,9 @@ def main(argv=None):
                         "record of a later --decision, also the choices that led there)")
     p.add_argument("--features", action="store_true",
                    help="also fit a logistic regression on hand-made grasp features (FEATURES)")
+    p.add_argument("--shape-features", action="store_true",
+                   help="the feature fit also sees each grasp against its object's shape "
+                        "(SHAPE_FEATURES, from the region's own points)")
     p.add_argument("--feature-radius", type=float, default=0.1, metavar="M",
                    help="the features' cloud radius")
     p.add_argument("--feature-points", type=int, default=1024, help="the features' cloud points")
@@ -428,6 +492,11 @@ def main(argv=None):
                        *r["minus_confidence"]["target"], *r["minus_confidence"]["lift"]), "",
                    "Feature weights (all starts, per unit): " + ", ".join(
                        f"{k} {v:+.3g}" for k, v in r["weights_per_unit"].items())]
+            md += ["", *(f"Fitted on the first set, scored on set {i} ({x['starts']} starts): "
+                         f"AUC lift {x['auc_lift']:.3f} (confidence "
+                         f"{x['confidence_auc_lift']:.3f}), hard starts "
+                         f"{x['auc_lift_hard']:.3f} ({x['confidence_auc_lift_hard']:.3f})"
+                         for i, x in enumerate(r["transfer"], 1))]
         md += [""]
     atomic_write_text(out / "critic_fit.md", "\n".join(md) + "\n")
 
