@@ -247,6 +247,7 @@ def feature_fit(level, record, more, args, t):
                                               args.seed, policy=args.policy,
                                               points=args.feature_points)
     X, names = grasp_features(prop), FEATURES
+    base = X
     if args.shape_features:
         _, own, _, region, _ = labelled_set(level, record, more, 0.0, args.seed,
                                             policy=args.policy, points=args.feature_points)
@@ -271,6 +272,8 @@ def feature_fit(level, record, more, args, t):
            "features": list(names),
            "weights_per_unit": dict(zip(names + ("bias",), weights.tolist())),
            "transfer": transfer(X, lab, case, has & scored)}
+    if args.shape_features:  # the same transfer without the shape inputs, beside it
+        row["transfer_without_shape"] = transfer(base, lab, case, has & scored)
     t.add_row(f"features ({args.feature_radius:g})", "", "", "", "", "",
               f"{row['auc_lift']:.3f}", f"{row['auc_lift_hard']:.3f}", f"{row['auc_target']:.3f}",
               f"{row['pick'][0]:.3f}", f"{row['pick'][1]:.3f}",
@@ -280,23 +283,45 @@ def feature_fit(level, record, more, args, t):
                   f"{d['target'][0]:+.3f} [{d['target'][1]:+.3f}, {d['target'][2]:+.3f}], lift "
                   f"{d['lift'][0]:+.3f} [{d['lift'][1]:+.3f}, {d['lift'][2]:+.3f}] "
                   f"({d['pairs']} starts, {d['cases']} cases)")
-    for i, r in enumerate(row["transfer"], 1):
-        console.print(f"{level}: features fitted on the first set, scored on set {i} "
-                      f"({r['starts']} starts): AUC lift {r['auc_lift']:.3f} (confidence "
-                      f"{r['confidence_auc_lift']:.3f}), hard starts {r['auc_lift_hard']:.3f} "
-                      f"({r['confidence_auc_lift_hard']:.3f})")
+    for key in ("transfer_without_shape", "transfer"):
+        shape = " + shape" if key == "transfer" and args.shape_features else ""
+        for r in row.get(key, []):
+            console.print(f"{level}: features{shape} fitted on the first set, {transfer_line(r)}")
     return row
+
+
+def auc_difference(a, b, good, valid, case, draws: int = 2000, seed: int = 0):
+    """Ranking AUC of values ``a`` minus that of ``b`` (``ranking_auc``, pooled pairs) with a
+    95 % interval from resampling whole cases: (difference, low, high)."""
+    def counts(v):
+        w, n = np.zeros(len(v)), np.zeros(len(v))
+        for i, (x, g, m) in enumerate(zip(v, good, valid)):
+            d = x[m & g][:, None] - x[m & ~g][None, :]
+            w[i], n[i] = (d > 0).sum() + 0.5 * (d == 0).sum(), d.size
+        return w, n
+
+    (wa, n), (wb, _) = counts(a), counts(b)
+    cases, at = np.unique(case, return_inverse=True)
+    per = [np.bincount(at, x, len(cases)) for x in (wa, wb, n)]
+    draw = np.random.default_rng(seed).integers(0, len(cases), (draws, len(cases)))
+    sa, sb, sn = (x[draw].sum(1) for x in per)
+    boot = (sa - sb) / np.maximum(sn, 1)
+    return (float((wa.sum() - wb.sum()) / max(n.sum(), 1)),
+            *map(float, np.percentile(boot, [2.5, 97.5])))
 
 
 def transfer(X, lab, case, fitted) -> list[dict]:
     """The logistic fit on the ``fitted`` starts' candidates, scored on each other case set's
-    starts (``labelled_set``'s case offsets of 1000): ranking AUC overall and at the hard
-    starts, with the confidence's beside them."""
+    starts (``labelled_set``'s case offsets of 1000), then on all of them together: ranking
+    AUC overall and at the hard starts, with the confidence's beside them, and the fit's AUC
+    minus the confidence's with a 95 % interval over cases (``auc_difference``)."""
     tr = fitted[:, None] & lab["valid"]
     predict, _ = fit_logistic(X[tr], lab["lift"][tr].astype(float))
     out = []
-    for i in range(1, int(case.max()) // 1000 + 1):
-        rows = np.nonzero((case // 1000 == i) & lab["valid"].any(1))[0]
+    sets = int(case.max()) // 1000
+    for i in [*range(1, sets + 1), *([-1] if sets > 1 else [])]:
+        other = case // 1000 == i if i > 0 else case >= 1000
+        rows = np.nonzero(other & lab["valid"].any(1))[0]
         v = predict(X[rows].reshape(-1, X.shape[-1])).reshape(len(rows), -1)
         conf = lab["score"][rows]
         out.append({"starts": len(rows),
@@ -304,8 +329,20 @@ def transfer(X, lab, case, fitted) -> list[dict]:
                     "auc_lift_hard": hard_start_auc(v, lab, rows),
                     "confidence_auc_lift": ranking_auc(conf, lab["lift"][rows],
                                                        lab["valid"][rows]),
-                    "confidence_auc_lift_hard": hard_start_auc(conf, lab, rows)})
+                    "confidence_auc_lift_hard": hard_start_auc(conf, lab, rows),
+                    "set": i if i > 0 else "all",
+                    "minus_confidence": auc_difference(v, conf, lab["lift"][rows],
+                                                       lab["valid"][rows], case[rows])})
     return out
+
+
+def transfer_line(r) -> str:
+    """One ``transfer`` record in words."""
+    d = r["minus_confidence"]
+    return (f"scored on set {r['set']} ({r['starts']} starts): AUC lift {r['auc_lift']:.3f} "
+            f"(confidence {r['confidence_auc_lift']:.3f}; difference {d[0]:+.3f} [{d[1]:+.3f}, "
+            f"{d[2]:+.3f}]), hard starts {r['auc_lift_hard']:.3f} "
+            f"({r['confidence_auc_lift_hard']:.3f})")
 
 
 def pick_vs_confidence(values, lab, rows, case, level: str) -> dict:
@@ -492,11 +529,9 @@ def main(argv=None):
                        *r["minus_confidence"]["target"], *r["minus_confidence"]["lift"]), "",
                    "Feature weights (all starts, per unit): " + ", ".join(
                        f"{k} {v:+.3g}" for k, v in r["weights_per_unit"].items())]
-            md += ["", *(f"Fitted on the first set, scored on set {i} ({x['starts']} starts): "
-                         f"AUC lift {x['auc_lift']:.3f} (confidence "
-                         f"{x['confidence_auc_lift']:.3f}), hard starts "
-                         f"{x['auc_lift_hard']:.3f} ({x['confidence_auc_lift_hard']:.3f})"
-                         for i, x in enumerate(r["transfer"], 1))]
+            md += ["", *(f"Fitted on the first set, {transfer_line(x)}" for x in r["transfer"])]
+            md += ["", *(f"Without the shape inputs: {transfer_line(x)}"
+                         for x in r.get("transfer_without_shape", []))]
         md += [""]
     atomic_write_text(out / "critic_fit.md", "\n".join(md) + "\n")
 

@@ -193,7 +193,14 @@ def test_critic_probes_against_hand_counts():
     (other,) = fit.transfer(Xt, lab_t, np.array([0, 1, 1000, 1001]),
                             np.array([True, True, False, False]))
     assert other["starts"] == 2 and other["auc_lift"] == 1.0
-    assert other["confidence_auc_lift"] == 0.5
+    assert other["confidence_auc_lift"] == 0.5 and other["minus_confidence"][0] == 0.5
+    # the difference's interval resamples cases: where every case gains the same, it is that
+    same = fit.auc_difference(Xt[..., 0], -Xt[..., 0], lab_t["lift"], lab_t["valid"],
+                              np.arange(4))
+    assert same == (1.0, 1.0, 1.0)
+    d, low, high = fit.auc_difference(Xt[..., 0], lab_t["score"], lab_t["lift"],
+                                      lab_t["valid"], np.array([0, 0, 1, 1]))
+    assert d == 0.75 and 0.0 <= low <= d <= high <= 1.0  # the confidence orders 1 of 4
     # A record's outcomes reused for the same starts come back in execute_all's order; a
     # record of other starts (another candidate set) is refused.
     head = _load_script("grasp_headroom")
