@@ -274,6 +274,15 @@ def feature_fit(level, record, more, args, t):
            "transfer": transfer(X, lab, case, has & scored)}
     if args.shape_features:  # the same transfer without the shape inputs, beside it
         row["transfer_without_shape"] = transfer(base, lab, case, has & scored)
+    if more:
+        row["object_set_curve"] = object_set_curve(X, lab, case)
+        if args.shape_features:
+            row["object_set_curve_without_shape"] = object_set_curve(base, lab, case)
+        for key in ("object_set_curve_without_shape", "object_set_curve"):
+            shape = " + shape" if key == "object_set_curve" and args.shape_features else ""
+            for r in row.get(key, []):
+                console.print(f"{level}: features{shape} fitted on {r['sets_fitted']} other "
+                              f"set(s), {transfer_line(r)}")
     t.add_row(f"features ({args.feature_radius:g})", "", "", "", "", "",
               f"{row['auc_lift']:.3f}", f"{row['auc_lift_hard']:.3f}", f"{row['auc_target']:.3f}",
               f"{row['pick'][0]:.3f}", f"{row['pick'][1]:.3f}",
@@ -310,29 +319,52 @@ def auc_difference(a, b, good, valid, case, draws: int = 2000, seed: int = 0):
             *map(float, np.percentile(boot, [2.5, 97.5])))
 
 
+def scored_on(predict, X, lab, case, rows, name) -> dict:
+    """A fit's ranking of the ``rows`` starts' candidates: AUC overall and at the hard starts,
+    the confidence's beside them, and the fit's AUC minus the confidence's with a 95 %
+    interval over cases (``auc_difference``)."""
+    v = predict(X[rows].reshape(-1, X.shape[-1])).reshape(len(rows), -1)
+    conf = lab["score"][rows]
+    return {"set": name, "starts": len(rows),
+            "auc_lift": ranking_auc(v, lab["lift"][rows], lab["valid"][rows]),
+            "auc_lift_hard": hard_start_auc(v, lab, rows),
+            "confidence_auc_lift": ranking_auc(conf, lab["lift"][rows], lab["valid"][rows]),
+            "confidence_auc_lift_hard": hard_start_auc(conf, lab, rows),
+            "minus_confidence": auc_difference(v, conf, lab["lift"][rows],
+                                               lab["valid"][rows], case[rows])}
+
+
+def fitted_on(X, lab, starts):
+    """``fit_logistic`` on the valid candidates of the ``starts`` (N,) bool."""
+    tr = starts[:, None] & lab["valid"]
+    return fit_logistic(X[tr], lab["lift"][tr].astype(float))[0]
+
+
 def transfer(X, lab, case, fitted) -> list[dict]:
-    """The logistic fit on the ``fitted`` starts' candidates, scored on each other case set's
-    starts (``labelled_set``'s case offsets of 1000), then on all of them together: ranking
-    AUC overall and at the hard starts, with the confidence's beside them, and the fit's AUC
-    minus the confidence's with a 95 % interval over cases (``auc_difference``)."""
-    tr = fitted[:, None] & lab["valid"]
-    predict, _ = fit_logistic(X[tr], lab["lift"][tr].astype(float))
-    out = []
+    """The logistic fit on the ``fitted`` starts' candidates, scored (``scored_on``) on each
+    other case set's starts (``labelled_set``'s case offsets of 1000), then on all of them."""
+    predict = fitted_on(X, lab, fitted)
+    has = lab["valid"].any(1)
     sets = int(case.max()) // 1000
-    for i in [*range(1, sets + 1), *([-1] if sets > 1 else [])]:
-        other = case // 1000 == i if i > 0 else case >= 1000
-        rows = np.nonzero(other & lab["valid"].any(1))[0]
-        v = predict(X[rows].reshape(-1, X.shape[-1])).reshape(len(rows), -1)
-        conf = lab["score"][rows]
-        out.append({"starts": len(rows),
-                    "auc_lift": ranking_auc(v, lab["lift"][rows], lab["valid"][rows]),
-                    "auc_lift_hard": hard_start_auc(v, lab, rows),
-                    "confidence_auc_lift": ranking_auc(conf, lab["lift"][rows],
-                                                       lab["valid"][rows]),
-                    "confidence_auc_lift_hard": hard_start_auc(conf, lab, rows),
-                    "set": i if i > 0 else "all",
-                    "minus_confidence": auc_difference(v, conf, lab["lift"][rows],
-                                                       lab["valid"][rows], case[rows])})
+    return [scored_on(predict, X, lab, case, np.nonzero(has & (case // 1000 == i))[0], i)
+            for i in range(1, sets + 1)] + (
+        [scored_on(predict, X, lab, case, np.nonzero(has & (case >= 1000))[0], "all")]
+        if sets > 1 else [])
+
+
+def object_set_curve(X, lab, case) -> list[dict]:
+    """Each case set held out in turn (the first included), the logistic fit on 1, 2, ... of
+    the others (the next ones after it, in order), scored on it (``scored_on``, with
+    ``sets_fitted``): does a ranking fitted on more object sets carry to a new one?"""
+    has = lab["valid"].any(1)
+    sets = int(case.max()) // 1000 + 1
+    out = []
+    for held in range(sets):
+        rows = np.nonzero(has & (case // 1000 == held))[0]
+        others = [(held + j) % sets for j in range(1, sets)]
+        for k in range(1, sets):
+            predict = fitted_on(X, lab, has & np.isin(case // 1000, others[:k]))
+            out.append(scored_on(predict, X, lab, case, rows, held) | {"sets_fitted": k})
     return out
 
 
@@ -532,6 +564,11 @@ def main(argv=None):
             md += ["", *(f"Fitted on the first set, {transfer_line(x)}" for x in r["transfer"])]
             md += ["", *(f"Without the shape inputs: {transfer_line(x)}"
                          for x in r.get("transfer_without_shape", []))]
+            md += ["", *(f"Fitted on {x['sets_fitted']} other set(s), {transfer_line(x)}"
+                         for x in r.get("object_set_curve", []))]
+            md += ["", *(f"Without the shape inputs, fitted on {x['sets_fitted']} other set(s), "
+                         f"{transfer_line(x)}"
+                         for x in r.get("object_set_curve_without_shape", []))]
         md += [""]
     atomic_write_text(out / "critic_fit.md", "\n".join(md) + "\n")
 
