@@ -275,14 +275,17 @@ def feature_fit(level, record, more, args, t):
     if args.shape_features:  # the same transfer without the shape inputs, beside it
         row["transfer_without_shape"] = transfer(base, lab, case, has & scored)
     if more:
-        row["object_set_curve"] = object_set_curve(X, lab, case)
+        row["object_set_curve"] = object_set_curve(X, lab, case, level)
         if args.shape_features:
-            row["object_set_curve_without_shape"] = object_set_curve(base, lab, case)
+            row["object_set_curve_without_shape"] = object_set_curve(base, lab, case, level)
         for key in ("object_set_curve_without_shape", "object_set_curve"):
             shape = " + shape" if key == "object_set_curve" and args.shape_features else ""
             for r in row.get(key, []):
+                first = r.get("first_grasp")
                 console.print(f"{level}: features{shape} fitted on {r['sets_fitted']} other "
-                              f"set(s), {transfer_line(r)}")
+                              f"set(s), {transfer_line(r)}" + (
+                                  "; first grasp - confidence pick: target {:+.3f} [{:+.3f}, "
+                                  "{:+.3f}]".format(*first["target"]) if first else ""))
     t.add_row(f"features ({args.feature_radius:g})", "", "", "", "", "",
               f"{row['auc_lift']:.3f}", f"{row['auc_lift_hard']:.3f}", f"{row['auc_target']:.3f}",
               f"{row['pick'][0]:.3f}", f"{row['pick'][1]:.3f}",
@@ -352,10 +355,12 @@ def transfer(X, lab, case, fitted) -> list[dict]:
         if sets > 1 else [])
 
 
-def object_set_curve(X, lab, case) -> list[dict]:
+def object_set_curve(X, lab, case, level: str) -> list[dict]:
     """Each case set held out in turn (the first included), the logistic fit on 1, 2, ... of
     the others (the next ones after it, in order), scored on it (``scored_on``, with
-    ``sets_fitted``): does a ranking fitted on more object sets carry to a new one?"""
+    ``sets_fitted``): does a ranking fitted on more object sets carry to a new one? On the
+    first set also the fitted argmax's first grasp minus the confidence pick's
+    (``pick_vs_confidence``, ``first_grasp``)."""
     has = lab["valid"].any(1)
     sets = int(case.max()) // 1000 + 1
     out = []
@@ -364,7 +369,11 @@ def object_set_curve(X, lab, case) -> list[dict]:
         others = [(held + j) % sets for j in range(1, sets)]
         for k in range(1, sets):
             predict = fitted_on(X, lab, has & np.isin(case // 1000, others[:k]))
-            out.append(scored_on(predict, X, lab, case, rows, held) | {"sets_fitted": k})
+            row = scored_on(predict, X, lab, case, rows, held) | {"sets_fitted": k}
+            if held == 0:
+                v = predict(X[rows].reshape(-1, X.shape[-1])).reshape(len(rows), -1)
+                row["first_grasp"] = pick_vs_confidence(v, lab, rows, case[case < 1000], level)
+            out.append(row)
     return out
 
 

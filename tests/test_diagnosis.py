@@ -195,12 +195,15 @@ def test_critic_probes_against_hand_counts():
     assert other["starts"] == 2 and other["auc_lift"] == 1.0
     assert other["confidence_auc_lift"] == 0.5 and other["minus_confidence"][0] == 0.5
     # each set held out in turn, fitted on 1 then 2 of the others
+    lab_t["target"] = lab_t["lift"]
     curve = fit.object_set_curve(np.concatenate([Xt, Xt[:2]]),
                                  {k: np.concatenate([v, v[:2]]) for k, v in lab_t.items()},
-                                 np.array([0, 1, 1000, 1001, 2000, 2001]))
+                                 np.array([0, 1, 1000, 1001, 2000, 2001]), "moderate")
     assert [(r["set"], r["sets_fitted"]) for r in curve] == [
         (0, 1), (0, 2), (1, 1), (1, 2), (2, 1), (2, 2)]
     assert all(r["auc_lift"] == 1.0 and r["starts"] == 2 for r in curve)
+    # on the first set the fitted argmax lifts both starts' targets, the confidence pick none
+    assert [r["first_grasp"]["target"][0] for r in curve if r["set"] == 0] == [1.0, 1.0]
     # the difference's interval resamples cases: where every case gains the same, it is that
     same = fit.auc_difference(Xt[..., 0], -Xt[..., 0], lab_t["lift"], lab_t["valid"],
                               np.arange(4))
