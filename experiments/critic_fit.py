@@ -49,7 +49,7 @@ from apeg_mjx.io_utils import atomic_write_text
 from apeg_mjx.metrics import paired_difference
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-from grasp_headroom import level_setup, ranking_auc, read_record, recorded_outcomes  # noqa: E402
+from grasp_headroom import level_setup, ranking_auc, ranking_pairs, read_record, recorded_outcomes  # noqa: E402
 
 console = reports.console()
 
@@ -251,7 +251,9 @@ def feature_fit(level, record, more, args, t):
     if args.shape_features:
         _, own, _, region, _ = labelled_set(level, record, more, 0.0, args.seed,
                                             policy=args.policy, points=args.feature_points)
-        assert np.array_equal(own["valid"], lab["valid"]), "the starts' candidates differ"
+        if not np.array_equal(own["valid"], lab["valid"]):
+            raise ValueError(f"{level}: the starts' valid candidates differ between cloud radius "
+                             f"0 and {args.feature_radius:g}")
         X, names = np.concatenate([X, shape_features(region)], -1), FEATURES + SHAPE_FEATURES
     has = lab["valid"].any(1)
     fold = set_folds(case, has, scored, args.folds)
@@ -305,14 +307,7 @@ def feature_fit(level, record, more, args, t):
 def auc_difference(a, b, good, valid, case, draws: int = 2000, seed: int = 0):
     """Ranking AUC of values ``a`` minus that of ``b`` (``ranking_auc``, pooled pairs) with a
     95 % interval from resampling whole cases: (difference, low, high)."""
-    def counts(v):
-        w, n = np.zeros(len(v)), np.zeros(len(v))
-        for i, (x, g, m) in enumerate(zip(v, good, valid)):
-            d = x[m & g][:, None] - x[m & ~g][None, :]
-            w[i], n[i] = (d > 0).sum() + 0.5 * (d == 0).sum(), d.size
-        return w, n
-
-    (wa, n), (wb, _) = counts(a), counts(b)
+    (wa, n), (wb, _) = ranking_pairs(a, good, valid), ranking_pairs(b, good, valid)
     cases, at = np.unique(case, return_inverse=True)
     per = [np.bincount(at, x, len(cases)) for x in (wa, wb, n)]
     draw = np.random.default_rng(seed).integers(0, len(cases), (draws, len(cases)))
@@ -322,11 +317,10 @@ def auc_difference(a, b, good, valid, case, draws: int = 2000, seed: int = 0):
             *map(float, np.percentile(boot, [2.5, 97.5])))
 
 
-def scored_on(predict, X, lab, case, rows, name) -> dict:
-    """A fit's ranking of the ``rows`` starts' candidates: AUC overall and at the hard starts,
-    the confidence's beside them, and the fit's AUC minus the confidence's with a 95 %
-    interval over cases (``auc_difference``)."""
-    v = predict(X[rows].reshape(-1, X.shape[-1])).reshape(len(rows), -1)
+def scored_on(v, lab, case, rows, name) -> dict:
+    """Values ``v`` (len(rows), K) ranking the ``rows`` starts' candidates: AUC overall and at
+    the hard starts, the confidence's beside them, and the AUC minus the confidence's with a
+    95 % interval over cases (``auc_difference``)."""
     conf = lab["score"][rows]
     return {"set": name, "starts": len(rows),
             "auc_lift": ranking_auc(v, lab["lift"][rows], lab["valid"][rows]),
@@ -338,29 +332,31 @@ def scored_on(predict, X, lab, case, rows, name) -> dict:
 
 
 def fitted_on(X, lab, starts):
-    """``fit_logistic`` on the valid candidates of the ``starts`` (N,) bool."""
+    """``fit_logistic`` on the valid candidates of the ``starts`` (N,) bool; returns a function
+    giving the logits (len(rows), K) of the starts ``rows``."""
     tr = starts[:, None] & lab["valid"]
-    return fit_logistic(X[tr], lab["lift"][tr].astype(float))[0]
+    predict = fit_logistic(X[tr], lab["lift"][tr].astype(float))[0]
+    return lambda rows: predict(X[rows].reshape(-1, X.shape[-1])).reshape(len(rows), -1)
 
 
 def transfer(X, lab, case, fitted) -> list[dict]:
     """The logistic fit on the ``fitted`` starts' candidates, scored (``scored_on``) on each
     other case set's starts (``labelled_set``'s case offsets of 1000), then on all of them."""
-    predict = fitted_on(X, lab, fitted)
+    logits = fitted_on(X, lab, fitted)
     has = lab["valid"].any(1)
     sets = int(case.max()) // 1000
-    return [scored_on(predict, X, lab, case, np.nonzero(has & (case // 1000 == i))[0], i)
-            for i in range(1, sets + 1)] + (
-        [scored_on(predict, X, lab, case, np.nonzero(has & (case >= 1000))[0], "all")]
-        if sets > 1 else [])
+    groups = [(i, has & (case // 1000 == i)) for i in range(1, sets + 1)]
+    groups += [("all", has & (case >= 1000))] if sets > 1 else []
+    return [scored_on(logits(rows), lab, case, rows, name)
+            for name, rows in ((n, np.nonzero(g)[0]) for n, g in groups)]
 
 
 def object_set_curve(X, lab, case, level: str) -> list[dict]:
     """Each case set held out in turn (the first included), the logistic fit on 1, 2, ... of
     the others (the next ones after it, in order), scored on it (``scored_on``, with
     ``sets_fitted``): does a ranking fitted on more object sets carry to a new one? On the
-    first set also the fitted argmax's first grasp minus the confidence pick's
-    (``pick_vs_confidence``, ``first_grasp``)."""
+    first set (its starts first in ``labelled_set``'s order) also the fitted argmax's first
+    grasp minus the confidence pick's (``pick_vs_confidence``, ``first_grasp``)."""
     has = lab["valid"].any(1)
     sets = int(case.max()) // 1000 + 1
     out = []
@@ -368,10 +364,9 @@ def object_set_curve(X, lab, case, level: str) -> list[dict]:
         rows = np.nonzero(has & (case // 1000 == held))[0]
         others = [(held + j) % sets for j in range(1, sets)]
         for k in range(1, sets):
-            predict = fitted_on(X, lab, has & np.isin(case // 1000, others[:k]))
-            row = scored_on(predict, X, lab, case, rows, held) | {"sets_fitted": k}
+            v = fitted_on(X, lab, has & np.isin(case // 1000, others[:k]))(rows)
+            row = scored_on(v, lab, case, rows, held) | {"sets_fitted": k}
             if held == 0:
-                v = predict(X[rows].reshape(-1, X.shape[-1])).reshape(len(rows), -1)
                 row["first_grasp"] = pick_vs_confidence(v, lab, rows, case[case < 1000], level)
             out.append(row)
     return out

@@ -284,18 +284,23 @@ def critic_values(runner: LevelRunner, critic, alpha: float, prop, alphas=()) ->
                                                        for a in alphas}
 
 
+def ranking_pairs(values, good, valid):
+    """Per start (N,): the pairs of a valid candidate with ``good`` outcome and one without,
+    and how many of them the values order right (ties half)."""
+    wins, pairs = np.zeros(len(values)), np.zeros(len(values))
+    for i, (v, g, m) in enumerate(zip(values, good, valid)):
+        d = v[m & g][:, None] - v[m & ~g][None, :]
+        wins[i], pairs[i] = (d > 0).sum() + 0.5 * (d == 0).sum(), d.size
+    return wins, pairs
+
+
 def ranking_auc(values, good, valid) -> float:
     """How often, within one start, a candidate with ``good`` outcome got a higher value than
-    a valid one without (ties half), pooled over the starts' pairs: 0.5 = no better than
-    chance at telling a start's candidates apart, NaN where no start has both kinds."""
-    wins = pairs = 0.0
-    for v, g, m in zip(values, good, valid):
-        a, b = v[m & g], v[m & ~g]
-        if len(a) and len(b):
-            d = a[:, None] - b[None, :]
-            wins += (d > 0).sum() + 0.5 * (d == 0).sum()
-            pairs += d.size
-    return wins / pairs if pairs else float("nan")
+    a valid one without (ties half), pooled over the starts' pairs (``ranking_pairs``): 0.5 =
+    no better than chance at telling a start's candidates apart, NaN where no start has both
+    kinds."""
+    wins, pairs = ranking_pairs(values, good, valid)
+    return wins.sum() / pairs.sum() if pairs.sum() else float("nan")
 
 
 def score(level, rnd, case, prop, pol, conf, logits, state, cand, outcome, target,
