@@ -24,9 +24,11 @@ from apeg_mjx import perception, raycast
 from apeg_mjx.config import check_choice, check_range, field
 from apeg_mjx.dsac.networks import (
     GEOMETRY_FEATURES,
+    SHAPE_FEATURES,
     canonical_grasp_points,
     grasp_as_points,
     grasp_geometry,
+    grasp_shape,
 )
 from apeg_mjx.env import EnvConfig, GraspAction, GraspEnv, scene_bank
 from apeg_mjx.grasping import GraspConfig, best_region, farthest_point_sampling
@@ -48,6 +50,9 @@ class LoopConfig:
     grasp_geometry: bool = field(False, "give the policy each grasp's geometry against its "
                                  "cloud (dsac.networks.grasp_geometry) beside width and "
                                  "confidence")
+    shape_features: bool = field(False, "give the policy each grasp against its object's "
+                                 "shape (dsac.networks.grasp_shape: along or across its long "
+                                 "axis, off its centre, below its top)")
     gain_rays: int = field(16, "rays per side of each candidate view's gain image")
     declutter_radius: float = field(0.08, "when no target gives a grasp, grasp the object with "
                                     "the most points within this distance of it, m")
@@ -62,7 +67,8 @@ class LoopConfig:
     @property
     def grasp_features(self) -> int:
         """Per-grasp scalars the policy sees (``grasp_feat``'s last axis)."""
-        return 2 + len(GEOMETRY_FEATURES) * self.grasp_geometry
+        return (2 + len(GEOMETRY_FEATURES) * self.grasp_geometry
+                + len(SHAPE_FEATURES) * self.shape_features)
 
 
 @struct.dataclass
@@ -72,7 +78,8 @@ class Proposal:
     ``cloud`` is the grasp region's local cloud (with ``LoopConfig.cloud_radius`` > 0 every
     observed point within that distance of the region) in world metres minus ``centre``, the
     region's centroid; grasps are world
-    frame (rot columns x, closing y, approach z).
+    frame (rot columns x, closing y, approach z). ``shape`` is each candidate against the
+    region's own points, all of them (``dsac.networks.grasp_shape``), whatever the cloud holds.
     """
 
     cloud: jax.Array  # (C, 3)
@@ -83,6 +90,7 @@ class Proposal:
     width: jax.Array  # (K,) m
     score: jax.Array  # (K,) generator confidence in [0, 1]
     mask: jax.Array  # (K,) valid candidates
+    shape: jax.Array  # (K, 4) grasp_shape against the region's own points
     target: jax.Array  # () object the candidates are on (the target or a neighbour), -1 = none
     view: jax.Array  # () index into the view table of the next view
 
@@ -168,7 +176,8 @@ class ClosedLoop:
             sampled = region | (valid & near)
         idx = farthest_point_sampling(points, sampled, self.cfg.cloud_points)
         cloud = jnp.where(sampled[idx, None], points[idx] - centre, 0.0)
-        return Proposal(cloud, sampled[idx], centre, pos, rot, width, score, mask, tgt,
+        shape = grasp_shape(pos, rot, points, region)
+        return Proposal(cloud, sampled[idx], centre, pos, rot, width, score, mask, shape, tgt,
                         jnp.asarray(view).astype(jnp.int32))
 
     def propose(self, state, rng, nbv=None) -> Proposal:
@@ -205,9 +214,12 @@ class ClosedLoop:
         def one(p):
             pos = p.pos - p.centre
             pts = grasp_as_points(pos, p.rot, p.width, self.canonical)
-            feat = [p.width[:, None], p.score[:, None]]
+            feat = [p.width[:, None]]
             if self.cfg.grasp_geometry:
-                feat.insert(1, grasp_geometry(pos, p.rot, p.width, p.cloud, p.cloud_mask))
+                feat.append(grasp_geometry(pos, p.rot, p.width, p.cloud, p.cloud_mask))
+            if self.cfg.shape_features:
+                feat.append(p.shape)
+            feat.append(p.score[:, None])  # last: the confidence prior reads it there
             return {"cloud": p.cloud, "cloud_mask": p.cloud_mask, "grasp_pts": pts,
                     "grasp_feat": jnp.concatenate(feat, -1), "mask": p.mask}
 

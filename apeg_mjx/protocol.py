@@ -145,7 +145,8 @@ def load_policy(path: str, template):
 
 
 # LoopConfig fields that shape the actor's input; DSACConfig fields that shape its network
-POLICY_OBSERVATION = ("cloud_points", "cloud_radius", "grasp_geometry")
+POLICY_OBSERVATION = ("cloud_points", "cloud_radius", "grasp_geometry",
+                      "shape_features")
 POLICY_NETWORK = ("feature_path", "encoder")
 
 

@@ -43,7 +43,7 @@ from rich.table import Table
 
 from apeg_mjx import reports
 from apeg_mjx.dsac.agent import OBS_KEYS
-from apeg_mjx.dsac.networks import GEOMETRY_FEATURES, GraspNet, grasp_geometry
+from apeg_mjx.dsac.networks import GEOMETRY_FEATURES, SHAPE_FEATURES, GraspNet, grasp_geometry
 from apeg_mjx.env import SUCCESS
 from apeg_mjx.io_utils import atomic_write_text
 from apeg_mjx.metrics import paired_difference
@@ -125,33 +125,6 @@ def grasp_features(prop) -> np.ndarray:
     count = np.broadcast_to(mask.sum(1, keepdims=True), score.shape)
     return np.concatenate([np.stack([score, top, np.asarray(prop.width)], -1),
                            np.asarray(geo), np.log1p(count)[..., None]], -1).astype(np.float64)
-
-
-SHAPE_FEATURES = ("closing along the long axis", "off centre along the long axis",
-                  "approach along the thin axis", "pinch below the top")
-
-
-def shape_features(prop) -> np.ndarray:
-    """(N, K, 4) each grasp against its object's shape (``SHAPE_FEATURES``), from the grasp
-    region's own points (``prop`` made with ``cloud_radius`` 0): with e1 >= e2 >= e3 the
-    principal axes of the region's points, |closing axis . e1|, |(pinch - centroid) . e1| over
-    the points' spread along e1 (unit-free), |approach axis . e3|, and the region's highest
-    point minus the pinch point's height (m). Object-generic, unlike which object it is."""
-    cloud, m = np.asarray(prop.cloud, np.float64), np.asarray(prop.cloud_mask)
-    pos = np.asarray(prop.pos, np.float64) - np.asarray(prop.centre, np.float64)[:, None]
-    rot = np.asarray(prop.rot, np.float64)
-    n = np.maximum(m.sum(1), 1)[:, None]
-    mean = (cloud * m[..., None]).sum(1) / n
-    d = (cloud - mean[:, None]) * m[..., None]
-    val, vec = np.linalg.eigh(np.einsum("nci,ncj->nij", d, d) / n[..., None])
-    e1, e3 = vec[..., 2], vec[..., 0]  # eigh: ascending
-    spread = np.sqrt(np.maximum(val[:, 2], 1e-8))[:, None]
-    top = np.where(m, cloud[..., 2], -np.inf).max(1)
-    top = np.where(np.isfinite(top), top, 0.0)
-    return np.stack([np.abs(np.einsum("nki,ni->nk", rot[..., 1], e1)),
-                     np.abs(np.einsum("nki,ni->nk", pos - mean[:, None], e1)) / spread,
-                     np.abs(np.einsum("nki,ni->nk", rot[..., 2], e3)),
-                     top[:, None] - pos[..., 2]], -1)
 
 
 def fit_logistic(X, y, l2: float = 1.0, iterations: int = 30):
@@ -248,13 +221,9 @@ def feature_fit(level, record, more, args, t):
                                               points=args.feature_points)
     X, names = grasp_features(prop), FEATURES
     base = X
-    if args.shape_features:
-        _, own, _, region, _ = labelled_set(level, record, more, 0.0, args.seed,
-                                            policy=args.policy, points=args.feature_points)
-        if not np.array_equal(own["valid"], lab["valid"]):
-            raise ValueError(f"{level}: the starts' valid candidates differ between cloud radius "
-                             f"0 and {args.feature_radius:g}")
-        X, names = np.concatenate([X, shape_features(region)], -1), FEATURES + SHAPE_FEATURES
+    if args.shape_features:  # each grasp against the region's own points (Proposal.shape)
+        X = np.concatenate([X, np.asarray(prop.shape, np.float64)], -1)
+        names = FEATURES + SHAPE_FEATURES
     has = lab["valid"].any(1)
     fold = set_folds(case, has, scored, args.folds)
     held = np.zeros(lab["valid"].shape)
@@ -433,7 +402,7 @@ def main(argv=None):
                    help="also fit a logistic regression on hand-made grasp features (FEATURES)")
     p.add_argument("--shape-features", action="store_true",
                    help="the feature fit also sees each grasp against its object's shape "
-                        "(SHAPE_FEATURES, from the region's own points)")
+                        "(dsac.networks.SHAPE_FEATURES, from the region's own points)")
     p.add_argument("--feature-radius", type=float, default=0.1, metavar="M",
                    help="the features' cloud radius")
     p.add_argument("--feature-points", type=int, default=1024, help="the features' cloud points")

@@ -169,22 +169,6 @@ def test_critic_probes_against_hand_counts():
     assert f["confidence"] == pytest.approx(0.7) and f["width"] == pytest.approx(0.04)
     for name in ("points between pads", "points in finger paths", "points at palm"):
         assert f[name] == pytest.approx(np.log1p(1)), name
-    # A bar 20 cm long along x, 4 cm across y, 2 cm high (top at z = 0.01): two top-down
-    # grasps, one closing across the bar at its middle, one closing along it 5 cm off centre
-    # and 1 cm lower (the spread along x of points uniform on 20 cm is 0.2 / sqrt(12)).
-    x, y = np.meshgrid(np.linspace(-0.1, 0.1, 41), np.linspace(-0.02, 0.02, 5))
-    bar = np.stack([x.ravel(), y.ravel(), np.full(x.size, 0.01)], -1)
-    bar = np.concatenate([bar, bar - [0, 0, 0.02]])
-    along = np.array([[0.0, 1, 0], [-1, 0, 0], [0, 0, -1]])  # columns: x, closing y, approach z
-    bars = SimpleNamespace(cloud=bar[None], cloud_mask=np.ones((1, len(bar)), bool),
-                           centre=np.zeros((1, 3)), pos=np.array([[[0, 0, 0.01], [0.05, 0, 0]]]),
-                           rot=np.stack([down, along])[None])
-    g = fit.shape_features(bars)[0]
-    assert g.shape == (2, len(fit.SHAPE_FEATURES))
-    np.testing.assert_allclose(g[:, 0], [0, 1], atol=1e-9)  # closing along the long axis
-    np.testing.assert_allclose(g[:, 1], [0, 0.05 / np.sqrt(np.var(bar[:, 0]))], atol=1e-9)
-    np.testing.assert_allclose(g[:, 2], [1, 1], atol=1e-9)  # approach along the thin axis (z)
-    np.testing.assert_allclose(g[:, 3], [0, 0.01], atol=1e-9)  # pinch below the top
     # Fitted on one set, scored on another (case numbers offset by 1000): a feature that
     # orders both sets' candidates ranks the other set perfectly; the confidence beside it.
     Xt = np.array([[[1.0], [0.0]], [[0.0], [1.0]], [[1.0], [0.0]], [[0.0], [1.0]]])

@@ -247,3 +247,32 @@ def test_feature_path_starts_at_the_prior_and_learns_a_linear_ranking():
     x = [test_obs[k] for k in OBS_KEYS]
     pick = jnp.argmax(apply(params, *x), -1)
     assert float(jnp.mean(pick == jnp.argmax(p, -1))) > 0.9  # the confidence pick: ~0
+
+
+def test_grasp_shape_of_a_bar_grasped_across_and_along():
+    """``grasp_shape`` against hand-counted values: a bar 20 cm long along x, 4 cm across y,
+    2 cm high (top at z = 0.01); two top-down grasps, one closing across the bar at its middle,
+    one closing along it 5 cm off centre and 1 cm lower (the spread along x of points uniform
+    on 20 cm is about 0.2 / sqrt(12)). Points outside the region change nothing."""
+    from apeg_mjx.dsac.networks import SHAPE_FEATURES, grasp_shape
+
+    x, y = np.meshgrid(np.linspace(-0.1, 0.1, 41), np.linspace(-0.02, 0.02, 5))
+    bar = np.stack([x.ravel(), y.ravel(), np.full(x.size, 0.01)], -1)
+    bar = np.concatenate([bar, bar - [0, 0, 0.02]])
+    far = np.array([[0.5, 0.5, 0.3], [-0.4, 0.2, 0.2]])  # another object's points, higher
+    points = np.concatenate([bar, far])
+    region = np.arange(len(points)) < len(bar)
+    down = np.array([[1.0, 0, 0], [0, -1, 0], [0, 0, -1]])  # columns: x, closing y, approach z
+    along = np.array([[0.0, 1, 0], [-1, 0, 0], [0, 0, -1]])
+    g = np.asarray(grasp_shape(jnp.asarray([[0, 0, 0.01], [0.05, 0, 0]], jnp.float32),
+                               jnp.asarray(np.stack([down, along]), jnp.float32),
+                               jnp.asarray(points, jnp.float32), jnp.asarray(region)))
+    assert g.shape == (2, len(SHAPE_FEATURES))
+    np.testing.assert_allclose(g[:, 0], [0, 1], atol=1e-5)  # closing along the long axis
+    np.testing.assert_allclose(g[:, 1], [0, 0.05 / np.std(bar[:, 0])], atol=1e-4)
+    np.testing.assert_allclose(g[:, 2], [1, 1], atol=1e-5)  # approach along the thin axis (z)
+    np.testing.assert_allclose(g[:, 3], [0, 0.01], atol=1e-6)  # pinch below the top
+    # an empty region: finite values, not NaN
+    empty = grasp_shape(jnp.zeros((1, 3)), jnp.eye(3)[None], jnp.asarray(points, jnp.float32),
+                        jnp.zeros(len(points), bool))
+    assert np.all(np.isfinite(np.asarray(empty)))

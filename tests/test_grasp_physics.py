@@ -89,6 +89,19 @@ def test_no_candidate_exceeds_the_stroke(isolated_run):
     assert np.all(prop.width[prop.mask] <= FINGER_STROKE + 1e-6)
 
 
+def test_shape_features_see_the_lying_cans_long_axis(isolated_run):
+    """``Proposal.shape`` (``dsac.networks.grasp_shape``) of the top candidate on the lying can
+    (66 mm across, 122 mm long: more than the 85 mm stroke), the one that lifts it: it closes
+    across the long axis, approaches along the thin one (down, onto the can's side) and pinches
+    about the can's radius below its top."""
+    _, prop, best, _, _, _ = isolated_run
+    rows = np.arange(SEEDS, 2 * SEEDS)
+    shape = prop.shape[rows, best[rows]]
+    assert np.all(shape[:, 0] < 0.5), shape[:, 0]  # |closing . long axis|
+    assert np.all(shape[:, 2] > 0.8), shape[:, 2]  # |approach . thin axis|
+    assert np.all(np.abs(shape[:, 3] - 0.033) < 0.012), shape[:, 3]  # m below the top
+
+
 @pytest.mark.parametrize("isolated_run", [WARP_SLEEP], indirect=True)
 def test_settled_objects_sleep_until_the_gripper_reaches_them(isolated_run):
     # per env and step, the trees awake: the arm (actuated, never asleep), the object on the

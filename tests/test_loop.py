@@ -44,7 +44,8 @@ def test_cloud_radius_adds_the_surroundings_of_the_region_and_nothing_farther():
     scenes = isolated_scenes(("block_red",), 1)
     own = ClosedLoop.build(build_world(scenes[0]), scenes)
     wide = ClosedLoop(own.env, np.asarray(own.scores),
-                      LoopConfig(cloud_radius=0.06, grasp_geometry=True), own.grid, own.grasp)
+                      LoopConfig(cloud_radius=0.06, grasp_geometry=True, shape_features=True),
+                      own.grid, own.grasp)
 
     @jax.jit
     def clouds():
@@ -63,10 +64,14 @@ def test_cloud_radius_adds_the_surroundings_of_the_region_and_nothing_farther():
     # The table around the block lies below the block's lowest seen points (its sides stop a few
     # mm above the table: the depth camera sees them at a grazing angle).
     assert pb[:, 2].min() < pa[:, 2].min() - 0.004, (pb[:, 2].min(), pa[:, 2].min())
-    # The geometry features (LoopConfig.grasp_geometry) sit between width and confidence; a
-    # valid grasp of the block holds block points between its pads.
+    # The geometry features (LoopConfig.grasp_geometry), then the shape features
+    # (LoopConfig.shape_features, of the region's own points: the same whatever the cloud
+    # radius) sit between width and confidence; a valid grasp of the block holds block points
+    # between its pads.
     feat = obs["grasp_feat"][0][b.mask]
-    assert feat.shape[-1] == wide.cfg.grasp_features == 8
+    assert feat.shape[-1] == wide.cfg.grasp_features == 12
+    np.testing.assert_array_equal(a.shape, b.shape)
+    np.testing.assert_array_equal(feat[:, 7:11], b.shape[b.mask])
     np.testing.assert_array_equal(feat[:, 0], b.width[b.mask])
     np.testing.assert_array_equal(feat[:, -1], b.score[b.mask])
     assert np.all(feat[:, 4] > 0) and np.all(np.abs(feat[:, 1]) <= 1)

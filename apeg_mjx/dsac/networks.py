@@ -5,7 +5,8 @@ Inputs per state (shapes without the batch axis):
   (subtract the region centre); ``cloud_mask`` (N,) real points.
 - ``grasp_pts`` (K, P, 3): each grasp as P points ("grasp as points", GAP-RL), in the same
   centred frame; ``grasp_feat`` (K, F): per-grasp scalars (width, with
-  ``LoopConfig.grasp_geometry`` the ``grasp_geometry`` features, and last the confidence);
+  ``LoopConfig.grasp_geometry`` the ``grasp_geometry`` features, with
+  ``LoopConfig.shape_features`` the ``grasp_shape`` ones, and last the confidence);
   ``mask`` (K,).
 
 Encoders: PointNet (shared per-point MLP, max pool) over each grasp's points; DGCNN (two
@@ -63,6 +64,31 @@ def grasp_geometry(pos, rot, width, cloud, cloud_mask):
     count = lambda m: jnp.log1p(jnp.sum(m, -1).astype(pos.dtype))  # noqa: E731
     return jnp.stack([-rot[:, 2, 2], pos[:, 2], jnp.linalg.norm(pos[:, :2], axis=-1),
                       count(between), count(paths), count(palm)], -1)
+
+
+SHAPE_FEATURES = ("closing along the long axis", "off centre along the long axis",
+                  "approach along the thin axis", "pinch below the top")
+
+
+def grasp_shape(pos, rot, points, region):
+    """(K, 4) each grasp against its object's shape (``SHAPE_FEATURES``), from the grasp
+    region's own points: with e1 >= e2 >= e3 the principal axes of the points where ``region``
+    (P,) holds, |closing axis . e1|, |(pinch - centroid) . e1| over the points' standard
+    deviation along e1 (unit-free), |approach axis . e3|, and the region's highest point minus
+    the pinch point's height (m). ``pos`` (K, 3), ``rot`` (K, 3, 3) and ``points`` (P, 3) in
+    one frame with z up. Object-generic (a long or flat object's grasps told apart by how
+    they meet it), unlike which object it is."""
+    w = region.astype(points.dtype)
+    n = jnp.maximum(jnp.sum(w), 1.0)
+    mean = jnp.sum(points * w[:, None], 0) / n
+    d = (points - mean) * w[:, None]
+    var, axes = jnp.linalg.eigh(d.T @ d / n)  # ascending
+    e1, e3 = axes[:, 2], axes[:, 0]
+    spread = jnp.sqrt(jnp.maximum(var[2], 1e-8))
+    top = jnp.max(jnp.where(region, points[:, 2], -jnp.inf))
+    top = jnp.where(jnp.any(region), top, mean[2])
+    return jnp.stack([jnp.abs(rot[:, :, 1] @ e1), jnp.abs((pos - mean) @ e1) / spread,
+                      jnp.abs(rot[:, :, 2] @ e3), top - pos[:, 2]], -1)
 
 
 def standardise_features(grasp_feat, mask):
