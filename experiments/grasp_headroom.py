@@ -190,26 +190,65 @@ def read_record(path: str, levels) -> dict:
     return record
 
 
-def recorded_outcomes(level: str, record: dict, prop):
-    """(state (G,), candidate (G,), outcome (G,), target lifted (G,)) of one level's record
-    (``read_record``'s), in ``execute_all``'s order; raises if its executed candidates are not
-    exactly the valid candidates of ``prop`` (the record was made by another commit, seed or
-    round count, so its outcomes are not these starts')."""
+def _executed(level: str, record: dict, prop) -> np.ndarray:
+    """(S, K) bool: the candidates of ``prop``'s starts that ``record`` executed."""
     g = record["grasps"]
-    mask = np.asarray(prop.mask)
-    executed = np.zeros_like(mask)
+    executed = np.zeros_like(np.asarray(prop.mask))
     state, cand = np.asarray(g["state"], int), np.asarray(g["candidate"], int)
-    if state.size and (state.max() >= len(mask) or cand.max() >= mask.shape[1]):
+    if state.size and (state.max() >= len(executed) or cand.max() >= executed.shape[1]):
         raise RuntimeError(f"{level}: the record's grasps index starts beyond these "
-                           f"{len(mask)} (is --rounds the record's?)")
+                           f"{len(executed)} (is --rounds the record's?)")
     executed[state, cand] = True
-    if not np.array_equal(executed, mask):
+    return executed
+
+
+def differing_starts(level: str, record: dict, prop) -> np.ndarray:
+    """(S,) bool: the starts whose valid candidates in ``prop`` are not exactly those that
+    ``record`` executed (another machine's floating point can change a start's candidates)."""
+    return (_executed(level, record, prop) != np.asarray(prop.mask)).any(1)
+
+
+def recorded_outcomes(level: str, record: dict, prop, skip=None):
+    """(state (G,), candidate (G,), outcome (G,), target lifted (G,)) of one level's record
+    (``read_record``'s), in ``execute_all``'s order, for every start but those where ``skip``
+    (S,) bool is True; raises if any other start's executed candidates are not exactly the
+    valid candidates of ``prop`` (the record was made by another commit, seed or round count,
+    so its outcomes are not these starts')."""
+    g = record["grasps"]
+    skip = np.zeros(len(np.asarray(prop.mask)), bool) if skip is None else np.asarray(skip)
+    differ = differing_starts(level, record, prop) & ~skip
+    if differ.any():
         raise RuntimeError(f"{level}: the recomputed starts' candidates differ from the headroom "
-                           f"record's in {int((executed != mask).any(1).sum())} of {len(mask)} "
-                           "starts (another commit, seed or --rounds made the record)")
-    order = np.lexsort((cand, state))
-    return (state[order], cand[order], np.asarray(g["outcome"], np.int32)[order],
-            np.asarray(g["target"], bool)[order])
+                           f"record's in {int(differ.sum())} of {len(differ)} starts (another "
+                           "commit, seed or --rounds made the record)")
+    state, cand = np.asarray(g["state"], int), np.asarray(g["candidate"], int)
+    keep = ~skip[state]
+    order = np.lexsort((cand[keep], state[keep]))
+    return (state[keep][order], cand[keep][order],
+            np.asarray(g["outcome"], np.int32)[keep][order],
+            np.asarray(g["target"], bool)[keep][order])
+
+
+def outcomes_of(level, record, runner, case, prop, states):
+    """Every valid candidate's outcome at every start (``execute_all``'s four arrays): from
+    ``record`` where it executed exactly the start's candidates, executed here at the starts
+    where it did not (their count is printed; more than half of them: not this record's
+    starts, an error)."""
+    if record is None:
+        return execute_all(runner, case, prop, states=states)
+    differ = differing_starts(level, record, prop)
+    if differ.sum() > len(differ) // 2:
+        recorded_outcomes(level, record, prop)  # raises, naming the count
+    kept = recorded_outcomes(level, record, prop, skip=differ)
+    if not differ.any():
+        return kept
+    console.print(f"{level}: {int(differ.sum())} of {len(differ)} starts have other candidates "
+                  "than the record's; executing those starts' candidates here")
+    fresh = execute_all(runner, case, prop.replace(mask=prop.mask & jnp.asarray(differ)[:, None]),
+                        states=states)
+    both = [np.concatenate([np.asarray(a), np.asarray(b)]) for a, b in zip(kept, fresh)]
+    order = np.lexsort((both[1], both[0]))
+    return tuple(x[order] for x in both)
 
 
 def execute_all(runner: LevelRunner, case, prop, offset=None, states=None):
@@ -484,9 +523,8 @@ def main(argv=None):
         if args.critic:
             critic, alpha = load_critic(runner, args.critic, prop)
             values = critic_values(runner, critic, alpha, prop, args.soft_alpha)
-        state, cand, outcome, target = (
-            recorded_outcomes(level, record[level], prop) if record
-            else execute_all(runner, case, prop, states=states))
+        state, cand, outcome, target = outcomes_of(
+            level, record[level] if record else None, runner, case, prop, states)
         res = score(level, rnd, case, prop, pol, conf, logits, state, cand, outcome, target,
                     values)
         valid = np.asarray(prop.mask)

@@ -207,6 +207,11 @@ def test_critic_probes_against_hand_counts():
     starts.mask[0, 2] = True
     with pytest.raises(RuntimeError, match="differ from the headroom record's in 1 of 2"):
         head.recorded_outcomes("moderate", record, starts)
+    # ... unless that start is skipped (executed anew by the caller): the other's come back
+    assert head.differing_starts("moderate", record, starts).tolist() == [True, False]
+    state, cand, outcome, _ = head.recorded_outcomes("moderate", record, starts,
+                                                     skip=np.array([True, False]))
+    assert state.tolist() == [1, 1] and cand.tolist() == [1, 2] and outcome.tolist() == [0, 3]
 
 
 def test_headroom_scores_a_value_pick_over_valid_candidates_only():
