@@ -478,7 +478,8 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=0, help="eval's noise seed")
     p.add_argument("--outcomes", metavar="JSON",
                    help="a grasp_headroom.json of the same starts (commit, seed, rounds): its "
-                        "outcomes are reused instead of executing every candidate again")
+                        "outcomes are reused instead of executing every candidate again (a "
+                        "start whose candidates here are not the record's is executed anew)")
     p.add_argument("--critic", metavar="CHECKPOINT",
                    help="the checkpoint.msgpack of the run that wrote --policy: its critics' "
                         "argmax and the soft policy prior + Q / alpha are scored as picks too")
