@@ -190,39 +190,34 @@ def read_record(path: str, levels) -> dict:
     return record
 
 
-def _executed(level: str, record: dict, prop) -> np.ndarray:
-    """(S, K) bool: the candidates of ``prop``'s starts that ``record`` executed."""
-    g = record["grasps"]
-    executed = np.zeros_like(np.asarray(prop.mask))
-    state, cand = np.asarray(g["state"], int), np.asarray(g["candidate"], int)
-    if state.size and (state.max() >= len(executed) or cand.max() >= executed.shape[1]):
-        raise RuntimeError(f"{level}: the record's grasps index starts beyond these "
-                           f"{len(executed)} (is --rounds the record's?)")
-    executed[state, cand] = True
-    return executed
-
-
 def differing_starts(level: str, record: dict, prop) -> np.ndarray:
     """(S,) bool: the starts whose valid candidates in ``prop`` are not exactly those that
     ``record`` executed (another machine's floating point can change a start's candidates)."""
-    return (_executed(level, record, prop) != np.asarray(prop.mask)).any(1)
-
-
-def recorded_outcomes(level: str, record: dict, prop, skip=None):
-    """(state (G,), candidate (G,), outcome (G,), target lifted (G,)) of one level's record
-    (``read_record``'s), in ``execute_all``'s order, for every start but those where ``skip``
-    (S,) bool is True; raises if any other start's executed candidates are not exactly the
-    valid candidates of ``prop`` (the record was made by another commit, seed or round count,
-    so its outcomes are not these starts')."""
     g = record["grasps"]
-    skip = np.zeros(len(np.asarray(prop.mask)), bool) if skip is None else np.asarray(skip)
-    differ = differing_starts(level, record, prop) & ~skip
-    if differ.any():
+    mask = np.asarray(prop.mask)
+    executed = np.zeros_like(mask)
+    state, cand = np.asarray(g["state"], int), np.asarray(g["candidate"], int)
+    if state.size and (state.max() >= len(mask) or cand.max() >= mask.shape[1]):
+        raise RuntimeError(f"{level}: the record's grasps index starts beyond these "
+                           f"{len(mask)} (is --rounds the record's?)")
+    executed[state, cand] = True
+    return (executed != mask).any(1)
+
+
+def recorded_outcomes(level: str, record: dict, prop, tolerate: float = 0.0):
+    """(state (G,), candidate (G,), outcome (G,), target lifted (G,)) of one level's record
+    (``read_record``'s), in ``execute_all``'s order, for the starts whose valid candidates in
+    ``prop`` are exactly the record's executed ones (``differing_starts``); raises if more
+    than the share ``tolerate`` of the starts are not (the record was made by another commit,
+    seed or round count, so its outcomes are not these starts')."""
+    g = record["grasps"]
+    differ = differing_starts(level, record, prop)
+    if differ.sum() > tolerate * len(differ):
         raise RuntimeError(f"{level}: the recomputed starts' candidates differ from the headroom "
                            f"record's in {int(differ.sum())} of {len(differ)} starts (another "
                            "commit, seed or --rounds made the record)")
     state, cand = np.asarray(g["state"], int), np.asarray(g["candidate"], int)
-    keep = ~skip[state]
+    keep = ~differ[state]
     order = np.lexsort((cand[keep], state[keep]))
     return (state[keep][order], cand[keep][order],
             np.asarray(g["outcome"], np.int32)[keep][order],
@@ -236,10 +231,8 @@ def outcomes_of(level, record, runner, case, prop, states):
     starts, an error)."""
     if record is None:
         return execute_all(runner, case, prop, states=states)
+    kept = recorded_outcomes(level, record, prop, tolerate=0.5)
     differ = differing_starts(level, record, prop)
-    if differ.sum() > len(differ) // 2:
-        recorded_outcomes(level, record, prop)  # raises, naming the count
-    kept = recorded_outcomes(level, record, prop, skip=differ)
     if not differ.any():
         return kept
     console.print(f"{level}: {int(differ.sum())} of {len(differ)} starts have other candidates "

@@ -207,10 +207,9 @@ def test_critic_probes_against_hand_counts():
     starts.mask[0, 2] = True
     with pytest.raises(RuntimeError, match="differ from the headroom record's in 1 of 2"):
         head.recorded_outcomes("moderate", record, starts)
-    # ... unless that start is skipped (executed anew by the caller): the other's come back
+    # ... unless half the starts may differ (executed anew by the caller): the other's come back
     assert head.differing_starts("moderate", record, starts).tolist() == [True, False]
-    state, cand, outcome, _ = head.recorded_outcomes("moderate", record, starts,
-                                                     skip=np.array([True, False]))
+    state, cand, outcome, _ = head.recorded_outcomes("moderate", record, starts, tolerate=0.5)
     assert state.tolist() == [1, 1] and cand.tolist() == [1, 2] and outcome.tolist() == [0, 3]
 
 
