@@ -13,3 +13,12 @@ import os
 # GPU, where the host pool runs no such kernels. Set before JAX creates its CPU client.
 CPU_INTRA_OP_THREADS = 32
 os.environ.setdefault("PJRT_NPROC", str(CPU_INTRA_OP_THREADS))
+
+# Matrix products in float32 on every device: at JAX's default precision an NVIDIA GPU (Ampere
+# and later) multiplies float32 matrices in TensorFloat-32 (10-bit mantissa), enough to put the
+# IK's forward kinematics outside its 1 mm tolerance and reachable grasps out as infeasible
+# (experiments/matmul_precision.py). A user's JAX_DEFAULT_MATMUL_PRECISION is kept.
+MATMUL_PRECISION = os.environ.get("JAX_DEFAULT_MATMUL_PRECISION", "highest")
+import jax  # noqa: E402
+
+jax.config.update("jax_default_matmul_precision", MATMUL_PRECISION)

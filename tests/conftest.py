@@ -23,6 +23,21 @@ WARP = pytest.param("warp", marks=[pytest.mark.slow, NO_WARP])
 BACKENDS = ["c", pytest.param("jax", marks=pytest.mark.slow), WARP]
 
 
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="session")
+def experiment_script():
+    """``load(name)``: the script experiments/<name>.py as a module (they are scripts, not a
+    package), for tests of their functions."""
+    def load(name):
+        spec = importlib.util.spec_from_file_location(name, ROOT / "experiments" / f"{name}.py")
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        return mod
+    return load
+
+
 # A test process peaks at about 6.3 GB (the quick evaluation's compile): a worker per core, at
 # most one per 8 GiB of memory.
 WORKER_MEMORY = 8 << 30

@@ -1,8 +1,6 @@
 """Grasp outcomes and their classes (apeg_mjx.diagnosis) on the C backend's traced grasps."""
 
-import importlib.util
 import json
-import pathlib
 
 import jax
 import jax.numpy as jnp
@@ -11,8 +9,6 @@ import pytest
 
 from apeg_mjx.diagnosis import COLUMNS, FAILURE_CLASSES, SUCCESS_CLASSES, GraspDiagnosis, GraspTrace
 from apeg_mjx.env import FAILURE, SUCCESS
-
-ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def _traced_box_grasps(pad_friction: float):
@@ -72,22 +68,15 @@ def test_a_box_that_slips_out_of_the_pads_is_a_failure():
         assert diag.classify(t)[0] in FAILURE_CLASSES
 
 
-def _load_script(name):
-    spec = importlib.util.spec_from_file_location(name, ROOT / "experiments" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 @pytest.mark.slow
-def test_breakdown_classes_add_up_to_the_evaluations_grasps(tmp_path):
+def test_breakdown_classes_add_up_to_the_evaluations_grasps(tmp_path, experiment_script):
     """grasp_failures.py on 2 small cases: every executed grasp gets one class, failures and
     successes add up, and (inside the script) the successes and grasps equal eval's own
     episode metrics of the same run."""
     from apeg_mjx.cases import CaseSetConfig, make_cases
 
     make_cases(tmp_path / "cases" / "moderate", CaseSetConfig("moderate", 2, seed=3, objects=6))
-    script = _load_script("grasp_failures")
+    script = experiment_script("grasp_failures")
     out = tmp_path / "out"
     assert script.main(["--levels", "moderate", "--methods", "joint_confidence", "fixed_view",
                         "--cases", str(tmp_path / "cases"), "--out", str(out)]) == 0
@@ -105,8 +94,8 @@ def test_breakdown_classes_add_up_to_the_evaluations_grasps(tmp_path):
     assert total >= 2  # at least one cycle of each episode was counted
 
 
-def test_grasp_variants_parses_variants_and_names_a_bad_one():
-    parse = _load_script("grasp_variants").parse_variant
+def test_grasp_variants_parses_variants_and_names_a_bad_one(experiment_script):
+    parse = experiment_script("grasp_variants").parse_variant
     assert parse("base") == ("base", {}, {})
     assert parse("f20:gripper.force_limit=20,env.lift_seconds=0.5") == (
         "f20", {"force_limit": 20.0}, {"lift_seconds": 0.5})
@@ -116,13 +105,13 @@ def test_grasp_variants_parses_variants_and_names_a_bad_one():
             parse(bad)
 
 
-def test_critic_probes_against_hand_counts():
+def test_critic_probes_against_hand_counts(experiment_script):
     """The headroom experiments' statistics: the within-start AUC counted by hand, the logistic
     fit recovering known weights, sideways moves perpendicular to the approach, and the grasp
     features counting points where the gripper's pads, fingers and palm go."""
     from types import SimpleNamespace
 
-    fit = _load_script("critic_fit")
+    fit = experiment_script("critic_fit")
     auc = fit.ranking_auc
     good = np.array([[True, False, True], [True, False, False]])
     valid = np.array([[True, True, True], [True, True, False]])
@@ -153,7 +142,7 @@ def test_critic_probes_against_hand_counts():
     _, w = fit.fit_logistic(X, y, l2=0.1)
     np.testing.assert_allclose(w, [1.5, -1.0, 0.5], atol=0.15)
     rot = np.linalg.qr(rng.normal(size=(50, 3, 3)))[0]
-    d = _load_script("grasp_sensitivity").sideways(rot, rng)
+    d = experiment_script("grasp_sensitivity").sideways(rot, rng)
     np.testing.assert_allclose(np.sum(d * rot[:, :, 2], -1), 0, atol=1e-12)
     np.testing.assert_allclose(np.linalg.norm(d, axis=-1), 1)
     # One top-down grasp (approach -z, closing y) of width 4 cm at the origin; the points:
@@ -197,7 +186,7 @@ def test_critic_probes_against_hand_counts():
     assert d == 0.75 and 0.0 <= low <= d <= high <= 1.0  # the confidence orders 1 of 4
     # A record's outcomes reused for the same starts come back in execute_all's order; a
     # record of other starts (another candidate set) is refused.
-    head = _load_script("grasp_headroom")
+    head = experiment_script("grasp_headroom")
     starts = SimpleNamespace(mask=np.array([[True, True, False], [False, True, True]]))
     record = {"grasps": {"state": [1, 0, 1, 0], "candidate": [2, 1, 1, 0],
                          "outcome": [3, 1, 0, 2], "target": [True, False, False, True]}}
@@ -213,14 +202,14 @@ def test_critic_probes_against_hand_counts():
     assert state.tolist() == [1, 1] and cand.tolist() == [1, 2] and outcome.tolist() == [0, 3]
 
 
-def test_headroom_scores_a_value_pick_over_valid_candidates_only():
+def test_headroom_scores_a_value_pick_over_valid_candidates_only(experiment_script):
     """A critic's values as a pick: its argmax skips a masked candidate however high, and its
     rates, ranking and difference to the confidence pick are counted by hand."""
     from types import SimpleNamespace
 
     from apeg_mjx.env import FAILURE, SUCCESS
 
-    head = _load_script("grasp_headroom")
+    head = experiment_script("grasp_headroom")
     prop = SimpleNamespace(mask=np.array([[True, True, True], [True, True, False]]),
                            score=np.array([[0.9, 0.5, 0.1], [0.8, 0.2, 0.0]]))
     state, cand = np.array([0, 0, 0, 1, 1]), np.array([0, 1, 2, 0, 1])
@@ -238,13 +227,13 @@ def test_headroom_scores_a_value_pick_over_valid_candidates_only():
     assert d["TSR"][0] == pytest.approx(0.5) and d["GSR"][0] == pytest.approx(0.5)
 
 
-def test_headroom_splits_a_later_decision_by_the_attempt_before_it():
+def test_headroom_splits_a_later_decision_by_the_attempt_before_it(experiment_script):
     """``by_previous``: per outcome of the attempt before, the starts with candidates, their
     candidates' rates and the picks' and oracle's lift, counted by hand; a start without a
     candidate is left out of its group."""
     from apeg_mjx.env import INFEASIBLE
 
-    head = _load_script("grasp_headroom")
+    head = experiment_script("grasp_headroom")
     previous = np.array([SUCCESS, FAILURE, FAILURE, SUCCESS])  # start 3: no candidate
     state, cand = np.array([0, 0, 1, 1, 1, 2]), np.array([0, 1, 0, 1, 2, 0])
     outcome = np.array([FAILURE, SUCCESS, SUCCESS, FAILURE, INFEASIBLE, FAILURE])
@@ -260,13 +249,13 @@ def test_headroom_splits_a_later_decision_by_the_attempt_before_it():
     assert (f["policy_lift"], f["confidence_lift"], f["oracle_lift"]) == (0.0, 0.5, 0.5)
 
 
-def test_headroom_scores_each_group_of_starts_alone():
+def test_headroom_scores_each_group_of_starts_alone(experiment_script):
     """``score_groups``: a group's figures are those of its starts alone (rates and ranking
     counted by hand), a group of every start is the whole record's ``score``, and the state
     indices are renumbered within the group."""
     from typing import NamedTuple
 
-    head = _load_script("grasp_headroom")
+    head = experiment_script("grasp_headroom")
 
     class Prop(NamedTuple):
         mask: np.ndarray
@@ -298,10 +287,10 @@ def test_headroom_scores_each_group_of_starts_alone():
     assert res["all"]["ranking_auc"] == whole["ranking_auc"]
 
 
-def test_headroom_ranks_the_rest_of_a_start_by_whether_its_pick_lifted():
+def test_headroom_ranks_the_rest_of_a_start_by_whether_its_pick_lifted(experiment_script):
     """``ranking_after_pick``: the picked candidate left out, the rest of each start ranked
     per value, over the starts whose pick lifted and those whose pick failed (by hand)."""
-    head = _load_script("grasp_headroom")
+    head = experiment_script("grasp_headroom")
     valid = np.array([[1, 1, 0], [1, 1, 1], [1, 0, 0]], bool)
     state, cand = np.array([0, 0, 1, 1, 1, 2]), np.array([0, 1, 0, 1, 2, 0])
     outcome = np.array([FAILURE, SUCCESS, SUCCESS, FAILURE, FAILURE, FAILURE])
@@ -317,10 +306,10 @@ def test_headroom_ranks_the_rest_of_a_start_by_whether_its_pick_lifted():
     assert (failed["auc_good"], failed["auc_bad"]) == (1.0, 0.0)
 
 
-def test_attempts_counts_each_attempt_and_the_first_difference_by_hand(tmp_path):
+def test_attempts_counts_each_attempt_and_the_first_difference_by_hand(tmp_path, experiment_script):
     from apeg_mjx.metrics import EPISODE_FIELDS, write_episodes
 
-    attempts = _load_script("attempts")
+    attempts = experiment_script("attempts")
     # two starts (round 0, cases 0 and 1) run by both methods, and one run only by apeg
     seqs = {("apeg", 0): "FT", ("joint_confidence", 0): "ST",  # differ at 1: baseline better
             ("apeg", 1): "T", ("joint_confidence", 1): "T",  # never differ

@@ -133,6 +133,31 @@ def test_jax_ik_agrees_with_mink(mink_ik, view_q):
         assert np.linalg.norm(pj - pm) < POS_TOL and rotation_angle(Rj, Rm) < ROT_TOL
 
 
+def test_gpu_tf32_products_leave_the_jax_ik_unchanged(mink_ik, view_q, experiment_script):
+    """The package multiplies at 'highest' precision: under the CPU emulation of a GPU's TF32
+    products (experiments/matmul_precision.py) the IK gives the float32 answer bit for bit;
+    at JAX's own default precision the emulation moves it (it reaches the IK's products)."""
+    import apeg_mjx
+
+    emulate = experiment_script("matmul_precision").tf32_products
+    rng = np.random.default_rng(3)
+    targets = [mink_ik.fk(np.asarray(view_q) + rng.uniform(-0.25, 0.25, 6), robot.PINCH_SITE)
+               for _ in range(4)]
+    pos = jnp.asarray(np.stack([t[0] for t in targets]), jnp.float32)
+    rot = jnp.asarray(np.stack([t[1] for t in targets]), jnp.float32)
+
+    def solve():
+        f = jax.jit(jax.vmap(make_jax_ik(), in_axes=(None, 0, 0)))
+        return np.asarray(f(jnp.asarray(view_q, jnp.float32), pos, rot)[2])  # pos_err, m
+
+    assert apeg_mjx.MATMUL_PRECISION == jax.config.jax_default_matmul_precision == "highest"
+    ref = solve()
+    with emulate():
+        np.testing.assert_array_equal(solve(), ref)
+    with emulate(None):
+        assert not np.array_equal(solve(), ref)
+
+
 def test_view_table_keeps_only_reachable_views(mink_ik, tmp_path, monkeypatch):
     from apeg_mjx.views import ViewConfig, fibonacci_hemisphere, view_table
 

@@ -1,0 +1,14 @@
+# Issue 29 on the GPU host: a training run on the c backend (every host core) with the SAC
+# updates on the GPU, in /tmp/trgpu on the machine, continued with --resume by the next call on
+# the warm machine. TRAIN_S bounds the call, TRAIN_LIMIT the seconds of iterations (set-up and
+# compilation come before), TRAIN_ENVS / TRAIN_SCENES / TRAIN_SEED the run (fixed over a chain).
+source experiments/device/setup.sh
+R=/tmp/trgpu; RESUME=""; [ -f $R/checkpoint.msgpack ] && RESUME="--resume"
+timeout ${TRAIN_S:-585} python -m apeg_mjx.train --num-envs ${TRAIN_ENVS:-128} --objects 30 \
+  --clutter severe --scenes ${TRAIN_SCENES:-96} --eval-scenes 1 --iterations 1000 \
+  --updates-per-iteration 64 --batch-size 256 --replay-capacity 16384 --warmup-iterations 0 \
+  --checkpoint-every 2 --eval-rounds 0 --impl c --all-candidates --cloud-radius 0.1 \
+  --grasp-geometry --shape-features --no-encoder --feature-path 10 --seed ${TRAIN_SEED:-11} \
+  --time-limit ${TRAIN_LIMIT:-360} $RESUME --out $R 2>&1 | tee -a /tmp/train.log
+for f in metrics.jsonl config.json policy.msgpack learning_curve.png; do
+  [ -f $R/$f ] && cp $R/$f $OUT/; done; cp /tmp/train.log $OUT/train_gpu.log; ls -la $R
