@@ -1,6 +1,7 @@
 """apeg-mjx: APeG's active-perception, language-guided grasping in JAX / MuJoCo-MJX."""
 
 import os
+import sys
 
 # XLA CPU deadlock, found with gdb on a hung eval (2-core CPU, jax 0.10.2): MJX's dense
 # Cholesky factorizations lower to LAPACK custom calls whose batched kernel (jaxlib's
@@ -18,7 +19,6 @@ os.environ.setdefault("PJRT_NPROC", str(CPU_INTRA_OP_THREADS))
 # and later) multiplies float32 matrices in TensorFloat-32 (10-bit mantissa), enough to put the
 # IK's forward kinematics outside its 1 mm tolerance and reachable grasps out as infeasible
 # (experiments/matmul_precision.py). A user's JAX_DEFAULT_MATMUL_PRECISION is kept.
-MATMUL_PRECISION = os.environ.get("JAX_DEFAULT_MATMUL_PRECISION", "highest")
-import jax  # noqa: E402
-
-jax.config.update("jax_default_matmul_precision", MATMUL_PRECISION)
+MATMUL_PRECISION = os.environ.setdefault("JAX_DEFAULT_MATMUL_PRECISION", "highest")
+if "jax" in sys.modules:  # imported before this package: its flags have read the environment
+    sys.modules["jax"].config.update("jax_default_matmul_precision", MATMUL_PRECISION)

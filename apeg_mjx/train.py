@@ -11,7 +11,9 @@ has that horizon).
 Written to ``--out``: ``config.json``, ``metrics.jsonl`` (one line per iteration),
 ``learning_curve.png``, ``checkpoint.msgpack`` (the whole training state: agent, optimiser,
 replay buffer, envs, RNG; written atomically every ``checkpoint_every`` iterations and at the
-end) and ``policy.msgpack`` (actor parameters, for ``eval``); with ``--eval-rounds``,
+end), ``scenes/`` (the settled scene bank as case files, read back by ``--resume``
+and by a run whose folder already holds them) and
+``policy.msgpack`` (actor parameters, for ``eval``); with ``--eval-rounds``,
 ``summary.json`` (the held-out comparison, and the policy's paired difference to the
 confidence pick with its 95 % interval) and ``heldout_episodes.csv``. ``--resume`` continues
 from the checkpoint to the same result as an uninterrupted run with the same flags.
@@ -46,10 +48,11 @@ from apeg_mjx.loop import LoopConfig
 from apeg_mjx.metrics import paired_difference, write_episodes
 from apeg_mjx.reports import console, fmt_difference, fmt_mean_std, learning_curve
 from apeg_mjx.sharding import DistConfig, agreed, initialize, is_main_process, make_mesh, to_host
-from apeg_mjx.trainer import TRAIN, Carry, TrainConfig, Trainer, scene_seeds
+from apeg_mjx.trainer import TRAIN, Carry, TrainConfig, Trainer, make_scenes, scene_seeds
 
 CHECKPOINT, POLICY, METRICS, CURVE = ("checkpoint.msgpack", "policy.msgpack", "metrics.jsonl",
                                       "learning_curve.png")
+SCENES = "scenes"  # OUT/scenes/case_NNNN.txt: the settled bank, read back by --resume
 HELDOUT_EPISODES = "heldout_episodes.csv"
 HELDOUT_FIELDS = ("level", "round", "case", "scene", "method", "target_success", "attempts",
                   "grasps", "grasp_successes", "infeasible", "no_grasp")
@@ -131,6 +134,35 @@ def read_metrics(out: pathlib.Path) -> list[dict]:
 _TRAINERS: dict = {}
 
 
+def bank_scenes(cfg: TrainConfig, out: pathlib.Path, log=print) -> list:
+    """The run's scene bank (``make_scenes``), read back from OUT/scenes/ where that holds it
+    whole (the seeds, object count and clutter of this configuration: an earlier call of the
+    run wrote it, or it was made on another machine and copied there; settling 30-object
+    scenes takes minutes), else settled and written there (the same seeds give the same
+    scenes)."""
+    from apeg_mjx.cases import load_cases
+    from apeg_mjx.scene_gen.case_file import write_case
+
+    folder, want, seeds = out / SCENES, cfg.scenes + cfg.eval_scenes, scene_seeds(cfg)
+    if folder.is_dir():
+        try:
+            scenes = load_cases(folder)
+            made = [json.loads(sc.settings) for sc in scenes]
+            if len(scenes) == want and all(
+                    m.get("seed") in seeds and m.get("objects") == cfg.objects
+                    and m.get("clutter") == cfg.clutter for m in made):
+                return scenes
+            log(f"{folder}: {len(scenes)} scenes, not this run's {want}; settling them again")
+        except (OSError, ValueError) as e:
+            log(f"{folder}: {e}; settling the scenes again")
+    scenes = make_scenes(cfg, want)
+    if is_main_process():
+        folder.mkdir(parents=True, exist_ok=True)
+        for k, sc in enumerate(scenes):
+            write_case(sc, folder / f"case_{k:04d}.txt")
+    return scenes
+
+
 def _trainer(cfg, dsac, loop_cfg, env_cfg, record, devices: int) -> Trainer:
     """One Trainer (and its compiled functions) per configuration and process: a resumed or
     repeated run in the same process reuses the compilation. ``record`` holds every setting
@@ -139,7 +171,8 @@ def _trainer(cfg, dsac, loop_cfg, env_cfg, record, devices: int) -> Trainer:
     key = json.dumps(record, sort_keys=True) + f"/devices={mesh.devices.size}"  # 0 = all
     if key not in _TRAINERS:
         _TRAINERS.clear()  # one at a time: each holds its device arrays and executables
-        _TRAINERS[key] = Trainer(cfg, dsac, loop_cfg, env_cfg, mesh)
+        _TRAINERS[key] = Trainer(cfg, dsac, loop_cfg, env_cfg, mesh,
+                                 scenes=bank_scenes(cfg, pathlib.Path(cfg.out)))
     return _TRAINERS[key]
 
 def run(cfg: TrainConfig, dsac: DSACConfig = DSACConfig(), loop_cfg: LoopConfig = LoopConfig(),

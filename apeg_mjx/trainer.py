@@ -181,9 +181,11 @@ class Trainer:
 
     def __init__(self, cfg: TrainConfig, dsac: DSACConfig = DSACConfig(),
                  loop_cfg: LoopConfig = LoopConfig(), env_cfg: EnvConfig = EnvConfig(),
-                 mesh=None, loop: ClosedLoop | None = None):
+                 mesh=None, loop: ClosedLoop | None = None, scenes=None):
         """``loop``: another Trainer's, built with the same scene and env settings: shares its
-        scenes and the traces of its nested jits (a batch-size sweep traces MJX once)."""
+        scenes and the traces of its nested jits (a batch-size sweep traces MJX once).
+        ``scenes``: the bank (``make_scenes(cfg, cfg.scenes + cfg.eval_scenes)``'s, e.g. read
+        back from a run's folder); None: settled here."""
         from apeg_mjx.assets.ur5e_robotiq import CameraConfig
         from apeg_mjx.world import build_world
 
@@ -197,7 +199,8 @@ class Trainer:
         self.carry_sharding = Carry(env=E, prop=E, agent=R,
                                     buffer=replay.ReplayBuffer(E, R, R), rng=R, iteration=R)
         if loop is None:
-            scenes = make_scenes(cfg, cfg.scenes + cfg.eval_scenes)
+            if scenes is None:
+                scenes = make_scenes(cfg, cfg.scenes + cfg.eval_scenes)
             cam = CameraConfig(noise_a=cfg.noise_a, noise_b=cfg.noise_b)
             world = build_world(scenes[0], cam, max_geom_pairs=cfg.max_geom_pairs)
             loop = ClosedLoop.build(world, scenes, env_cfg, loop_cfg)

@@ -97,6 +97,35 @@ def test_resume_gives_the_uninterrupted_result(straight, tmp_path):
     np.testing.assert_array_equal(carry.env.data.qpos, resumed.env.data.qpos)
 
 
+def test_a_resumed_run_reads_its_scene_bank_back_instead_of_settling(tmp_path, monkeypatch):
+    """OUT/scenes/ holds the bank a new run settled; --resume (or a run of the same bank's
+    settings) reads the same scenes back without settling; a file missing, or other settings
+    (another seed's bank), and it settles again."""
+    import apeg_mjx.train as train
+
+    cfg = TrainConfig(out=str(tmp_path), **TINY)
+    scenes = train.bank_scenes(cfg, tmp_path)
+    files = sorted((tmp_path / train.SCENES).glob("case_*.txt"))
+    assert len(files) == len(scenes) == TINY["scenes"] + TINY["eval_scenes"]
+    settled = []
+    monkeypatch.setattr(train, "make_scenes", lambda c, n: settled.append(n) or scenes)
+    again = train.bank_scenes(TrainConfig(out=str(tmp_path), resume=True, **TINY), tmp_path)
+    assert settled == []
+    for a, b in zip(scenes, again):
+        assert a.object_names == b.object_names and a.target_ids == b.target_ids
+        np.testing.assert_array_equal(np.asarray(a.poses), np.asarray(b.poses))
+    files[-1].unlink()
+    notes = []
+    train.bank_scenes(TrainConfig(out=str(tmp_path), resume=True, **TINY), tmp_path,
+                      log=notes.append)
+    assert settled == [len(scenes)] and "settling them again" in notes[0]
+    train.bank_scenes(TrainConfig(out=str(tmp_path), **TINY), tmp_path)  # rewritten: whole
+    assert settled == [len(scenes)]
+    train.bank_scenes(TrainConfig(out=str(tmp_path), **{**TINY, "seed": 1}), tmp_path,
+                      log=notes.append)
+    assert settled == [len(scenes)] * 2
+
+
 def test_init_agent_continues_another_runs_agent_on_a_fresh_replay(straight, tmp_path, capsys):
     """Fine-tuning: --init-agent takes the agent (parameters, optimisers, update count) of
     another run's checkpoint; the replay, envs and iteration count start fresh."""

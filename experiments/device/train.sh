@@ -2,8 +2,11 @@
 # updates on the GPU, in /tmp/trgpu on the machine, continued with --resume by the next call on
 # the warm machine. TRAIN_S bounds the call, TRAIN_LIMIT the seconds of iterations (set-up and
 # compilation come before), TRAIN_ENVS / TRAIN_SCENES / TRAIN_SEED the run (fixed over a chain).
+# A carried .trbank/scenes (the bank settled on another machine: train.bank_scenes of the same
+# seed, scenes and objects) saves the first call the settling (4.5 min on 16 cores).
 source experiments/device/setup.sh
 R=/tmp/trgpu; RESUME=""; [ -f $R/checkpoint.msgpack ] && RESUME="--resume"
+[ -d .trbank/scenes ] && [ ! -d $R/scenes ] && mkdir -p $R && cp -r .trbank/scenes $R/
 timeout ${TRAIN_S:-585} python -m apeg_mjx.train --num-envs ${TRAIN_ENVS:-128} --objects 30 \
   --clutter severe --scenes ${TRAIN_SCENES:-96} --eval-scenes 1 --iterations 1000 \
   --updates-per-iteration 64 --batch-size 256 --replay-capacity 16384 --warmup-iterations 0 \

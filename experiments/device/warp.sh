@@ -1,18 +1,31 @@
-# Issue 31 on the GPU host: the warp-lang 1.18.0 wheel (149 MB) travels as four carried parts
-# (.warpa with .whl on the first call, then .warpb, .warpc, .warpd, one a call on the warm
-# machine; setup.sh gathers them in /tmp/warp-parts). Once all four are there: joined, sha256
-# checked against the local wheel's, installed to /tmp/site; then WARP_ARGS for the backend
-# benchmark (default: warp rows, awake and sleeping, added to bench.sh's json).
+# Issue 31 on the GPU host: warp-lang 1.18.0 (a 149 MB wheel) travels as the xz tarball of its
+# unpacked files (101 MB) in three carried parts: .warpa with .whl on the first call, then .warpb
+# and .warpc, one a call on the warm machine (setup.sh gathers them in /tmp/warp-parts). Made
+# here from the wheel (sha256 090962bf...): unzip it into x/, `tar cf - -C x . | xz -9`, then
+# `head -c 22000000` / the next 53000000 bytes / the rest. Once all three are there: the
+# tarball's sha256 checked, unpacked into /tmp/site, every file checked against the wheel's
+# RECORD; then WARP_ARGS for the backend benchmark (default: warp rows, awake and sleeping,
+# added to bench.sh's json).
 source experiments/device/setup.sh
 W=/tmp/warp-parts
-WHEEL=/tmp/warp_lang-1.18.0-py3-none-manylinux_2_28_x86_64.whl
-SHA=090962bfae7dd22ade0d8e0258f41635e0e58980f15bcc9e7a7d312819dfe440
+SHA=a500efceb46ff3814ecd85697fa5e8b32a00c82d97c601f83d8106253854f10d
 if [ ! -d /tmp/site/warp ]; then
-  for p in warpa warpb warpc warpd; do
+  for p in warpa warpb warpc; do
     [ -f $W/$p ] || { echo "part $p not here yet: carry .${p} next"; exit 0; }; done
-  cat $W/warpa $W/warpb $W/warpc $W/warpd > $WHEEL
-  echo "$SHA  $WHEEL" | sha256sum -c || exit 4
-  python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site $WHEEL || exit 5
+  cat $W/warpa $W/warpb $W/warpc > /tmp/warp.tar.xz
+  echo "$SHA  /tmp/warp.tar.xz" | sha256sum -c || exit 4
+  python3 -c "import tarfile; tarfile.open('/tmp/warp.tar.xz').extractall('/tmp/site')" || exit 5
+  python3 - <<'PY' || exit 5
+import base64, csv, glob, hashlib, os
+record = glob.glob("/tmp/site/warp_lang-1.18.0.dist-info/RECORD")[0]
+bad = 0
+for path, digest, _ in csv.reader(open(record)):
+    if digest.startswith("sha256="):
+        h = hashlib.sha256(open(os.path.join("/tmp/site", path), "rb").read()).digest()
+        bad += base64.urlsafe_b64encode(h).rstrip(b"=").decode() != digest[7:]
+print("warp files against the wheel's RECORD:", "all equal" if not bad else f"{bad} differ")
+raise SystemExit(bad > 0)
+PY
 fi
 python -c "import warp; warp.init(); print('warp', warp.__version__, 'CUDA devices', warp.get_cuda_device_count())" || exit 6
 [ -f /tmp/bench.json ] || echo '{"rows": []}' > /tmp/bench.json
