@@ -52,7 +52,7 @@ from apeg_mjx.trainer import TRAIN, Carry, TrainConfig, Trainer, make_scenes, sc
 
 CHECKPOINT, POLICY, METRICS, CURVE = ("checkpoint.msgpack", "policy.msgpack", "metrics.jsonl",
                                       "learning_curve.png")
-SCENES = "scenes"  # OUT/scenes/case_NNNN.txt: the settled bank, read back by --resume
+SCENES = "scenes"  # OUT/scenes/case_NNNN.txt: the settled bank, read back (bank_scenes)
 HELDOUT_EPISODES = "heldout_episodes.csv"
 HELDOUT_FIELDS = ("level", "round", "case", "scene", "method", "target_success", "attempts",
                   "grasps", "grasp_successes", "infeasible", "no_grasp")
@@ -152,12 +152,16 @@ def bank_scenes(cfg: TrainConfig, out: pathlib.Path, log=print) -> list:
                     m.get("seed") in seeds and m.get("objects") == cfg.objects
                     and m.get("clutter") == cfg.clutter for m in made):
                 return scenes
-            log(f"{folder}: {len(scenes)} scenes, not this run's {want}; settling them again")
+            log(f"{folder}: {len(scenes)} scenes, not this run's bank ({want} of seeds from "
+                f"{seeds.start}, {cfg.objects} objects, clutter {cfg.clutter}); settling them "
+                "again")
         except (OSError, ValueError) as e:
             log(f"{folder}: {e}; settling the scenes again")
     scenes = make_scenes(cfg, want)
     if is_main_process():
         folder.mkdir(parents=True, exist_ok=True)
+        for stale in folder.glob("case_*.txt"):  # another bank's: the folder holds one
+            stale.unlink()
         for k, sc in enumerate(scenes):
             write_case(sc, folder / f"case_{k:04d}.txt")
     return scenes

@@ -121,9 +121,11 @@ def test_a_resumed_run_reads_its_scene_bank_back_instead_of_settling(tmp_path, m
     assert settled == [len(scenes)] and "settling them again" in notes[0]
     train.bank_scenes(TrainConfig(out=str(tmp_path), **TINY), tmp_path)  # rewritten: whole
     assert settled == [len(scenes)]
+    (tmp_path / train.SCENES / "case_0099.txt").write_text("another bank's")
     train.bank_scenes(TrainConfig(out=str(tmp_path), **{**TINY, "seed": 1}), tmp_path,
                       log=notes.append)
-    assert settled == [len(scenes)] * 2
+    assert settled == [len(scenes)] * 2  # and the folder holds that bank alone again:
+    assert len(list((tmp_path / train.SCENES).glob("case_*.txt"))) == len(scenes)
 
 
 def test_init_agent_continues_another_runs_agent_on_a_fresh_replay(straight, tmp_path, capsys):
