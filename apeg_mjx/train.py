@@ -134,7 +134,7 @@ def read_metrics(out: pathlib.Path) -> list[dict]:
 _TRAINERS: dict = {}
 
 
-def bank_scenes(cfg: TrainConfig, out: pathlib.Path, log=print) -> list:
+def bank_scenes(cfg: TrainConfig, log=print) -> list:
     """The run's scene bank (``make_scenes``), read back from OUT/scenes/ where that holds it
     whole (the seeds, object count and clutter of this configuration: an earlier call of the
     run wrote it, or it was made on another machine and copied there; settling 30-object
@@ -143,7 +143,8 @@ def bank_scenes(cfg: TrainConfig, out: pathlib.Path, log=print) -> list:
     from apeg_mjx.cases import load_cases
     from apeg_mjx.scene_gen.case_file import write_case
 
-    folder, want, seeds = out / SCENES, cfg.scenes + cfg.eval_scenes, scene_seeds(cfg)
+    folder, want = pathlib.Path(cfg.out) / SCENES, cfg.scenes + cfg.eval_scenes
+    seeds = scene_seeds(cfg)
     if folder.is_dir():
         try:
             scenes = load_cases(folder)
@@ -176,7 +177,7 @@ def _trainer(cfg, dsac, loop_cfg, env_cfg, record, devices: int) -> Trainer:
     if key not in _TRAINERS:
         _TRAINERS.clear()  # one at a time: each holds its device arrays and executables
         _TRAINERS[key] = Trainer(cfg, dsac, loop_cfg, env_cfg, mesh,
-                                 scenes=bank_scenes(cfg, pathlib.Path(cfg.out)))
+                                 scenes=bank_scenes(cfg))
     return _TRAINERS[key]
 
 def run(cfg: TrainConfig, dsac: DSACConfig = DSACConfig(), loop_cfg: LoopConfig = LoopConfig(),

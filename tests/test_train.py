@@ -99,32 +99,35 @@ def test_resume_gives_the_uninterrupted_result(straight, tmp_path):
 
 def test_a_resumed_run_reads_its_scene_bank_back_instead_of_settling(tmp_path, monkeypatch):
     """OUT/scenes/ holds the bank a new run settled; --resume (or a run of the same bank's
-    settings) reads the same scenes back without settling; a file missing, or other settings
-    (another seed's bank), and it settles again."""
+    settings) reads the same scenes back without settling; a file missing, another seed's
+    bank, or a file that is no case, and it settles again, the folder then holding that bank
+    alone."""
     import apeg_mjx.train as train
 
-    cfg = TrainConfig(out=str(tmp_path), **TINY)
-    scenes = train.bank_scenes(cfg, tmp_path)
+    def bank(log=print, **kw):
+        return train.bank_scenes(TrainConfig(out=str(tmp_path), **{**TINY, **kw}), log=log)
+
+    scenes = bank()
     files = sorted((tmp_path / train.SCENES).glob("case_*.txt"))
     assert len(files) == len(scenes) == TINY["scenes"] + TINY["eval_scenes"]
     settled = []
     monkeypatch.setattr(train, "make_scenes", lambda c, n: settled.append(n) or scenes)
-    again = train.bank_scenes(TrainConfig(out=str(tmp_path), resume=True, **TINY), tmp_path)
+    again = bank(resume=True)
     assert settled == []
     for a, b in zip(scenes, again):
         assert a.object_names == b.object_names and a.target_ids == b.target_ids
         np.testing.assert_array_equal(np.asarray(a.poses), np.asarray(b.poses))
     files[-1].unlink()
     notes = []
-    train.bank_scenes(TrainConfig(out=str(tmp_path), resume=True, **TINY), tmp_path,
-                      log=notes.append)
+    bank(resume=True, log=notes.append)
     assert settled == [len(scenes)] and "settling them again" in notes[0]
-    train.bank_scenes(TrainConfig(out=str(tmp_path), **TINY), tmp_path)  # rewritten: whole
+    bank()  # rewritten: whole
     assert settled == [len(scenes)]
+    bank(seed=1, log=notes.append)  # the files are seed 0's bank
+    assert settled == [len(scenes)] * 2 and "not this run's bank" in notes[-1]
     (tmp_path / train.SCENES / "case_0099.txt").write_text("another bank's")
-    train.bank_scenes(TrainConfig(out=str(tmp_path), **{**TINY, "seed": 1}), tmp_path,
-                      log=notes.append)
-    assert settled == [len(scenes)] * 2  # and the folder holds that bank alone again:
+    bank(log=notes.append)
+    assert settled == [len(scenes)] * 3  # and the folder holds that bank alone again:
     assert len(list((tmp_path / train.SCENES).glob("case_*.txt"))) == len(scenes)
 
 
