@@ -122,15 +122,21 @@ def _settle(args):
     return seed, scene, target_occlusion(scene, eye=eye), None
 
 
-def _provenance() -> dict:
-    """The package version and, in a git checkout, its commit (None elsewhere)."""
+def package_version() -> str | None:
+    """The installed apeg-mjx's version; None when it runs from a checkout on PYTHONPATH."""
     import importlib.metadata
-    import subprocess
 
     try:
-        version = importlib.metadata.version("apeg-mjx")
+        return importlib.metadata.version("apeg-mjx")
     except importlib.metadata.PackageNotFoundError:
-        version = None
+        return None
+
+
+def _provenance() -> dict:
+    """The package version and, in a git checkout, its commit (None elsewhere)."""
+    import subprocess
+
+    version = package_version()
     here = pathlib.Path(__file__).parent
 
     def git(*args) -> str:

@@ -31,7 +31,14 @@ import time
 import jax
 
 from apeg_mjx import methods
-from apeg_mjx.cases import LEVELS, QUICK_LEVELS, CaseSetConfig, load_cases, make_cases
+from apeg_mjx.cases import (
+    LEVELS,
+    QUICK_LEVELS,
+    CaseSetConfig,
+    load_cases,
+    make_cases,
+    package_version,
+)
 from apeg_mjx.config import add_flags, cli_description, from_flags
 from apeg_mjx.io_utils import (
     atomic_write_text,
@@ -145,7 +152,6 @@ def run_settings(cfg: EvalConfig, actor_params=None) -> dict:
     rounds may grow (finished (level, round) batches are kept); threads, time limit and
     recording do not change an episode."""
     import hashlib
-    import importlib.metadata
 
     from apeg_mjx.assets.ur5e_robotiq import GripperConfig
     from apeg_mjx.env import EnvConfig
@@ -172,7 +178,7 @@ def run_settings(cfg: EvalConfig, actor_params=None) -> dict:
                  for lv in LEVELS if (cfg.cases_path / lv).is_dir()}
     env = dataclasses.asdict(EnvConfig(impl=resolve_impl(cfg.impl)))
     env.pop("threads")
-    return {"package_version": importlib.metadata.version("apeg-mjx"),
+    return {"package_version": package_version(),
             "methods": sorted(cfg.methods), "policy": policy, "cases": cases,
             "seed": cfg.seed, "noise": [cfg.noise_a, cfg.noise_b], "quick": cfg.quick,
             "max_geom_pairs": cfg.max_geom_pairs, "env": env,

@@ -135,3 +135,16 @@ def test_train_resume_of_a_checkpoint_of_other_shapes_fails_before_the_compile(
     flags = [f"--{k.replace('_', '-')}={v}" for k, v in tiny.items()]
     assert train_cli.main(flags + ["--out", str(out), "--resume"]) == 2
     assert "does not hold this configuration's arrays" in capsys.readouterr().err
+
+
+def test_eval_settings_from_a_checkout_without_installed_metadata(monkeypatch):
+    """Run from a checkout on PYTHONPATH (as on the GPU host) there is no apeg-mjx metadata:
+    the settings record no version instead of stopping the run."""
+    import importlib.metadata
+
+    def missing(name):
+        raise importlib.metadata.PackageNotFoundError(name)
+
+    monkeypatch.setattr(importlib.metadata, "version", missing)
+    settings = eval_cli.run_settings(EvalConfig(methods=("fixed_view",)))
+    assert settings["package_version"] is None and settings["methods"] == ["fixed_view"]
