@@ -83,7 +83,7 @@ class EnvConfig:
                                   "pile at rest (0 = none)")
     settle_speed: float = field(0.01, "speed under which an object is at rest, m/s")
     noslip_iterations: int = field(3, "iterations of MuJoCo's no-slip solver from the closing "
-                                   "on (c backend; MJX has none): a pinched object does not "
+                                   "on (c and warp; MJX-JAX has none): a pinched object does not "
                                    "creep out of the soft pad contacts")
     motion_profile: str = field("min_jerk", "path timing of the simulated approach and lift: "
                                 "min_jerk (starts and stops at rest) or linear (constant "
@@ -172,7 +172,7 @@ def make_physics(world, impl: str, collision_checks: int, collision_depth: float
                  warp_envs: int = 64, warp_constraints: int = 2048, sleep_tolerance: float = 0.0):
     """The backend ``impl`` ("auto", "c", "jax", "warp") for ``world``, stepping ``sim_dt``
     seconds (0: the backend's ``DEFAULT_SIM_DT``); ``noslip_iterations`` of MuJoCo's no-slip
-    solver where a simulation asks for it (``c`` only: MJX has no no-slip solver); for MJX-Warp
+    solver where a simulation asks for it (``c`` and ``warp``: MJX-JAX has none); for MJX-Warp
     the most envs one call steps, the constraint rows per env and, where above 0, island
     sleeping at that tolerance."""
     from apeg_mjx.physics import DEFAULT_SIM_DT, CPhysics, MjxPhysics, resolve_impl
@@ -185,7 +185,7 @@ def make_physics(world, impl: str, collision_checks: int, collision_depth: float
         from apeg_mjx.physics_warp import WarpPhysics
 
         return WarpPhysics(world, collision_checks, collision_depth, dt, warp_envs,
-                           warp_constraints, sleep_tolerance)
+                           warp_constraints, sleep_tolerance, noslip_iterations)
     return MjxPhysics(world, collision_checks, collision_depth, dt)
 
 
@@ -282,7 +282,7 @@ class GraspEnv:
         motion: ARM_ARMATURE). Returns the data, whether the robot hit the scene (arm links,
         or the table) on the way, and whether both pads touch the scene at the end (``held``).
         ``active`` false: the result will be discarded (the C backend then skips the
-        simulation). From phase ``noslip_phase`` on the no-slip solver runs (``c``).
+        simulation). From phase ``noslip_phase`` on the no-slip solver runs (``c``, ``warp``).
         """
         counts = [self.steps_of(sec) for sec, _ in phases]
         seg = np.concatenate([np.full(c, k) for k, c in enumerate(counts)])

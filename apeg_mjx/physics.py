@@ -14,7 +14,7 @@ envs), with the same meaning:
   the last step both pads touch a scene geom (``held``: what is lifted is pinched, not riding
   on the gripper);
   ``noslip_from`` (a Python int, or None): from this step on MuJoCo's no-slip solver runs
-  ``noslip_iterations`` (``c`` only; MJX has no no-slip solver and ignores it);
+  ``noslip_iterations`` (``c`` and ``warp``; MJX-JAX has no no-slip solver and ignores it);
 - ``render(d)``: the wrist camera's depth (z-depth, m, 0 = no return) and segmentation (object
   index, -1 = table or none), camera position and camera-to-world rotation.
 
@@ -138,17 +138,19 @@ class Physics:
                             qvel=data.qvel.at[self.arm_vadr].set(0.0),
                             ctrl=data.ctrl.at[self.arm_act].set(q))
 
-    def driven_steps(self, data, starts, targets, grip, hit_of):
-        """``self.step`` once per row of ``starts``, ``targets`` (T, 6) and ``grip`` (T,) with
-        the arm driven as ``simulate`` says (jittable: MJX backends); returns the state and
-        whether ``hit_of(state)`` was true after any step."""
+    def driven_steps(self, data, starts, targets, grip, hit_of, step=None):
+        """``step`` (default ``self.step``) once per row of ``starts``, ``targets`` (T, 6) and
+        ``grip`` (T,) with the arm driven as ``simulate`` says (jittable: MJX backends);
+        returns the state and whether ``hit_of(state)`` was true after any step."""
+        step = step or self.step
+
         def body(carry, x):
             d, hit = carry
             q_start, q_target, g = x
             d = d.replace(qpos=d.qpos.at[self.arm_qadr].set(q_start),
                           qvel=d.qvel.at[self.arm_vadr].set((q_target - q_start) / self.dt),
                           ctrl=d.ctrl.at[self.arm_act].set(q_target).at[self.finger_act].set(g))
-            d = self.step(d)
+            d = step(d)
             return (d, hit | hit_of(d)), None
 
         (data, hit), _ = jax.lax.scan(body, (data, jnp.array(False)), (starts, targets, grip))
@@ -218,7 +220,7 @@ class MjxPhysics(Physics):
         return self.placed(data, q_to), hit
 
     def simulate(self, data, starts, targets, grip, active=None, noslip_from=None):
-        # MJX has no no-slip solver: ``noslip_from`` changes nothing here.
+        # MJX-JAX has no no-slip solver: ``noslip_from`` changes nothing here.
         data, hit = self.driven_steps(data, starts, targets, grip, self._collides)
         return data, hit, self._held(data)
 

@@ -31,6 +31,21 @@ from apeg_mjx.physics import (
 # Contact slots per env in the arena all envs of a call share: a settled 20-30 object pile has
 # 70-180 contacts (MuJoCo C, the packaged cases); Warp warns when a step overflows it.
 CONTACTS_PER_ENV = 256
+# Contacts a contact sensor weighs per world (Warp's ``Option.contact_sensor_maxmatch``; MuJoCo C
+# weighs all). Warp's default, 64, overflowed in clutter grasps (thousands of warnings a
+# benchmark on the H100 and on the CPU), dropping contacts from the deepest-contact and
+# nearest-contact readings that the collision check and ``held`` use; a world's sensor cannot
+# match more contacts than the world has.
+CONTACT_SENSOR_MATCHES = CONTACTS_PER_ENV
+
+
+def warp_model(m: mujoco.MjModel):
+    """The MJX-Warp model of ``m``, its contact sensors weighing ``CONTACT_SENSOR_MATCHES``."""
+    from mujoco import mjx
+
+    mx = mjx.put_model(m, impl="warp")
+    return mx.replace(opt=mx.opt.replace(_impl=mx.opt._impl.replace(
+        contact_sensor_maxmatch=CONTACT_SENSOR_MATCHES)))
 
 
 class WarpPhysics(Physics):
@@ -45,12 +60,13 @@ class WarpPhysics(Physics):
     impl = "warp"
 
     def __init__(self, world, collision_checks: int, collision_depth: float, sim_dt: float,
-                 envs: int, constraints: int, sleep_tolerance: float = 0.0):
+                 envs: int, constraints: int, sleep_tolerance: float = 0.0,
+                 noslip_iterations: int = 0):
         from mujoco import mjx
 
         from apeg_mjx.camera import pixel_rays
 
-        super().__init__(world, collision_checks, collision_depth, sim_dt)
+        super().__init__(world, collision_checks, collision_depth, sim_dt, noslip_iterations)
         m = self.cmodel = copy.copy(world.c_model)
         m.opt.timestep = sim_dt
         # Warp never resets a diverged world itself, and refuses the flag that says so
@@ -59,7 +75,7 @@ class WarpPhysics(Physics):
             m.opt.enableflags |= int(mujoco.mjtEnableBit.mjENBL_SLEEP)
             m.opt.sleep_tolerance = sleep_tolerance
         self.awake_log: list | None = None
-        self.mx = mjx.put_model(m, impl="warp")
+        self.mx = warp_model(m)
         self.full0 = mjx.make_data(m, impl="warp", naconmax=CONTACTS_PER_ENV * int(envs),
                                    njmax=int(constraints))
         self.data0 = compact_template(m)
@@ -69,6 +85,11 @@ class WarpPhysics(Physics):
         self.forward = lambda d: d  # derived quantities are computed where needed
         self._forward = jax.jit(lambda d: mjx.forward(mx, d))
         self.step = jax.jit(lambda d: mjx.step(mx, d))  # one physics step (benchmarks time it)
+        # the same model with MuJoCo's no-slip solver, for the steps from ``noslip_from`` on
+        m_noslip = copy.copy(m)
+        m_noslip.opt.noslip_iterations = self.noslip_iterations
+        mx_noslip = warp_model(m_noslip)
+        self.step_noslip = jax.jit(lambda d: mjx.step(mx_noslip, d))
 
     def full(self, data: CData):
         """The Warp ``mjx.Data`` holding the compact state ``data``."""
@@ -102,9 +123,13 @@ class WarpPhysics(Physics):
         return moved, jnp.any(hits)
 
     def simulate(self, data, starts, targets, grip, active=None, noslip_from=None):
-        # MJX-Warp has no no-slip solver: ``noslip_from`` changes nothing here.
-        d, hit = self.driven_steps(self.full(data), starts, targets, grip,
-                                   self._hit_logging_awake)
+        split = len(grip) if noslip_from is None or not self.noslip_iterations else noslip_from
+        d, hit = self.driven_steps(self.full(data), starts[:split], targets[:split],
+                                   grip[:split], self._hit_logging_awake)
+        if split < len(grip):
+            d, hit_noslip = self.driven_steps(d, starts[split:], targets[split:], grip[split:],
+                                              self._hit_logging_awake, self.step_noslip)
+            hit = hit | hit_noslip
         return self.compact(d), hit, sensor_held(d.sensordata, jnp)
 
     def render(self, data, chunks: int = 1):

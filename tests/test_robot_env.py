@@ -104,6 +104,30 @@ def test_backends_render_the_same_depth_and_segmentation(moderate_scene, view_q,
     assert len(np.unique(ref_seg[ref_seg >= 0])) >= 5  # the camera sees the pile
 
 
+@pytest.mark.parametrize("impl", ["c", WARP])
+def test_noslip_acts_from_noslip_from_on(moderate_scene, view_q, impl):
+    """MuJoCo's no-slip solver (c and warp) runs from step ``noslip_from`` on and only there: a
+    split after the last step equals no split bit for bit; from step 0 the pile's contact
+    forces, and so its objects' states, change."""
+    from apeg_mjx.env import make_physics
+
+    world = build_world(moderate_scene)
+    phys = make_physics(world, impl, 8, 0.002, noslip_iterations=3, warp_envs=2)
+    q = jnp.asarray(initial_qpos(world, view_q), jnp.float32)
+    data = jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), phys.data0.replace(qpos=q))
+    steps = 12
+    arm = jnp.tile(q[jnp.asarray(phys.arm_qadr)], (steps, 1))
+    grip = jnp.zeros(steps)
+
+    def run(noslip_from):
+        sim = jax.vmap(lambda d: phys.simulate(d, arm, arm, grip, noslip_from=noslip_from))
+        return np.asarray(jax.jit(sim)(data)[0].qpos[0])
+
+    plain = run(None)
+    np.testing.assert_array_equal(run(steps), plain)
+    assert np.abs(run(0) - plain).max() > 0
+
+
 def test_mink_ik_reaches_fk_targets_and_reports_unreachable(mink_ik, view_q):
     rng = np.random.default_rng(1)
     for _ in range(8):
