@@ -86,10 +86,12 @@ class WarpPhysics(Physics):
         self._forward = jax.jit(lambda d: mjx.forward(mx, d))
         self.step = jax.jit(lambda d: mjx.step(mx, d))  # one physics step (benchmarks time it)
         # the same model with MuJoCo's no-slip solver, for the steps from ``noslip_from`` on
-        m_noslip = copy.copy(m)
-        m_noslip.opt.noslip_iterations = self.noslip_iterations
-        mx_noslip = warp_model(m_noslip)
-        self.step_noslip = jax.jit(lambda d: mjx.step(mx_noslip, d))
+        self.step_noslip = self.step
+        if self.noslip_iterations:
+            m_noslip = copy.copy(m)
+            m_noslip.opt.noslip_iterations = self.noslip_iterations
+            mx_noslip = warp_model(m_noslip)
+            self.step_noslip = jax.jit(lambda d: mjx.step(mx_noslip, d))
 
     def full(self, data: CData):
         """The Warp ``mjx.Data`` holding the compact state ``data``."""

@@ -11,14 +11,16 @@ has that horizon).
 Written to ``--out``: ``config.json``, ``metrics.jsonl`` (one line per iteration),
 ``learning_curve.png``, ``checkpoint.msgpack`` (the whole training state: agent, optimiser,
 replay buffer, envs, RNG; written atomically every ``checkpoint_every`` iterations and at the
-end), ``scenes/`` (the settled scene bank as case files, read back by ``--resume``
-and by a run whose folder already holds them) and
-``policy.msgpack`` (actor parameters, for ``eval``); with ``--eval-rounds``,
+end) and beside it ``agent.msgpack`` (its agent alone, without the replay and envs that make
+the checkpoint's size: small enough to carry to another machine), ``scenes/`` (the settled
+scene bank as case files, read back by ``--resume`` and by a run whose folder already holds
+them) and ``policy.msgpack`` (actor parameters, for ``eval``); with ``--eval-rounds``,
 ``summary.json`` (the held-out comparison, and the policy's paired difference to the
 confidence pick with its 95 % interval) and ``heldout_episodes.csv``. ``--resume`` continues
 from the checkpoint to the same result as an uninterrupted run with the same flags.
-``--init-agent RUN/checkpoint.msgpack`` starts from another run's agent instead of a random
-one (fine-tuning on another clutter level or object count), on a fresh replay.
+``--init-agent RUN/checkpoint.msgpack`` (or ``RUN/agent.msgpack``) starts from another run's
+agent instead of a random one (fine-tuning on another clutter level or object count, or a
+chain over machines), on a fresh replay.
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ import time
 
 import jax
 import jax.numpy as jnp
-from flax import serialization
+from flax import serialization, struct
 
 from apeg_mjx.checkpoint import check_readable, check_tree, load_tree, save_tree
 from apeg_mjx.config import add_flags, cli_description, from_flags
@@ -52,6 +54,15 @@ from apeg_mjx.trainer import TRAIN, Carry, TrainConfig, Trainer, make_scenes, sc
 
 CHECKPOINT, POLICY, METRICS, CURVE = ("checkpoint.msgpack", "policy.msgpack", "metrics.jsonl",
                                       "learning_curve.png")
+AGENT = "agent.msgpack"  # the checkpoint's agent alone, for --init-agent on another machine
+
+
+@struct.dataclass
+class AgentFile:
+    """What OUT/agent.msgpack holds: the carry's agent under the same tree path (``.agent``)
+    as in the checkpoint, so ``--init-agent`` reads either file."""
+
+    agent: object
 SCENES = "scenes"  # OUT/scenes/case_NNNN.txt: the settled bank, read back (bank_scenes)
 HELDOUT_EPISODES = "heldout_episodes.csv"
 HELDOUT_FIELDS = ("level", "round", "case", "scene", "method", "target_success", "attempts",
@@ -97,6 +108,7 @@ def save_checkpoint(out: pathlib.Path, carry: Carry) -> None:
     only their physics inputs (``env.compact_state``): the contact and constraint arrays of a
     whole mjx.Data are nearly all of its size and the next step recomputes them."""
     save_tree(out / CHECKPOINT, carry.replace(env=compact_state(carry.env)))
+    save_tree(out / AGENT, AgentFile(agent=carry.agent))
     actor = to_host(carry.agent.actor)
     if is_main_process():
         atomic_write_bytes(out / POLICY, serialization.to_bytes(actor))

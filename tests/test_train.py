@@ -7,7 +7,7 @@ import jax
 import numpy as np
 import pytest
 
-from apeg_mjx.train import CHECKPOINT, CURVE, METRICS, POLICY, TrainConfig, main, run
+from apeg_mjx.train import AGENT, CHECKPOINT, CURVE, METRICS, POLICY, TrainConfig, main, run
 
 pytestmark = pytest.mark.slow  # compiles the closed loop / runs whole evaluations or trainings
 
@@ -133,9 +133,19 @@ def test_a_resumed_run_reads_its_scene_bank_back_instead_of_settling(tmp_path, m
 
 def test_init_agent_continues_another_runs_agent_on_a_fresh_replay(straight, tmp_path, capsys):
     """Fine-tuning: --init-agent takes the agent (parameters, optimisers, update count) of
-    another run's checkpoint; the replay, envs and iteration count start fresh."""
+    another run's checkpoint, or of the agent file beside it (the checkpoint's agent arrays
+    alone); the replay, envs and iteration count start fresh."""
+    from flax import serialization
+
     out, carry, _, _ = straight
     assert int(carry.agent.step) >= 2  # so a fresh agent (step <= 1 after one iteration) fails
+    whole, agent = (serialization.msgpack_restore((out / f).read_bytes())
+                    for f in (CHECKPOINT, AGENT))
+    assert set(agent) == {k for k in whole if k.startswith(".agent.")}
+    for k in agent:
+        np.testing.assert_array_equal(agent[k], whole[k])
+    agent_bytes = sum(np.asarray(x).nbytes for x in jax.tree_util.tree_leaves(carry.agent))
+    assert (out / AGENT).stat().st_size < 1.01 * agent_bytes + 65536  # no replay, no envs
     ft, rows, _ = run(TrainConfig(iterations=1, out=str(tmp_path / "ft"),
                                   init_agent=str(out / CHECKPOINT), **TINY), progress=False)
     assert [r["iteration"] for r in rows] == [1] and int(ft.iteration) == 1

@@ -6,6 +6,9 @@
 # seed, scenes and objects) saves the first call the settling (4.5 min on 16 cores).
 source experiments/device/setup.sh
 R=/tmp/trgpu; RESUME=""; [ -f $R/checkpoint.msgpack ] && RESUME="--resume"
+# A fresh machine continues an earlier session's run from its carried agent (agent.msgpack of
+# $OUT, kept in the git-excluded .tragent/), on a fresh replay (the same seed: the carried bank).
+[ -z "$RESUME" ] && [ -f .tragent/agent.msgpack ] && RESUME="--init-agent .tragent/agent.msgpack"
 [ -d .trbank/scenes ] && [ ! -d $R/scenes ] && mkdir -p $R && cp -r .trbank/scenes $R/
 timeout ${TRAIN_S:-585} python -m apeg_mjx.train --num-envs ${TRAIN_ENVS:-128} --objects 30 \
   --clutter severe --scenes ${TRAIN_SCENES:-96} --eval-scenes 1 --iterations 1000 \
@@ -13,5 +16,5 @@ timeout ${TRAIN_S:-585} python -m apeg_mjx.train --num-envs ${TRAIN_ENVS:-128} -
   --checkpoint-every 2 --eval-rounds 0 --impl c --all-candidates --cloud-radius 0.1 \
   --grasp-geometry --shape-features --no-encoder --feature-path 10 --seed ${TRAIN_SEED:-11} \
   --time-limit ${TRAIN_LIMIT:-360} $RESUME --out $R 2>&1 | tee -a /tmp/train.log
-for f in metrics.jsonl config.json policy.msgpack learning_curve.png; do
+for f in metrics.jsonl config.json policy.msgpack agent.msgpack learning_curve.png; do
   [ -f $R/$f ] && cp $R/$f $OUT/; done; cp /tmp/train.log $OUT/train_gpu.log; ls -la $R

@@ -4,8 +4,8 @@
 # here from the wheel (sha256 090962bf...): unzip it into x/, `tar cf - -C x . | xz -9`, then
 # `head -c 22000000` / the next 53000000 bytes / the rest. Once all three are there: the
 # tarball's sha256 checked, unpacked into /tmp/site, every file checked against the wheel's
-# RECORD; then WARP_ARGS for the backend benchmark (default: warp rows, awake and sleeping,
-# added to bench.sh's json).
+# RECORD; then WARP_ARGS for the backend benchmark (default: c on every core and warp at two
+# batches, both levels, side by side on this host, into the json that bench.sh also fills).
 source experiments/device/setup.sh
 W=/tmp/warp-parts
 SHA=a500efceb46ff3814ecd85697fa5e8b32a00c82d97c601f83d8106253854f10d
@@ -30,6 +30,6 @@ fi
 python -c "import warp; warp.init(); print('warp', warp.__version__, 'CUDA devices', warp.get_cuda_device_count())" || exit 6
 [ -f /tmp/bench.json ] || echo '{"rows": []}' > /tmp/bench.json
 timeout ${WARP_S:-500} python experiments/bench_backends.py \
-  ${WARP_ARGS:---levels moderate --c --jax-batch --warp-batch 256 --warp-sleep 0.03 --reps 1} \
+  ${WARP_ARGS:---levels moderate severe --c 0:1024 --jax-batch --warp-batch 256 1024 --reps 1} \
   --json /tmp/bench.json 2>&1 | tee -a /tmp/warp.log
 cp /tmp/bench.json $OUT/bench_backends_gpu.json; cp /tmp/warp.log $OUT/bench_backends_warp_gpu.log
