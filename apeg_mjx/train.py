@@ -38,7 +38,7 @@ from flax import serialization, struct
 
 from apeg_mjx.checkpoint import check_readable, check_tree, load_tree, save_tree
 from apeg_mjx.config import add_flags, cli_description, from_flags
-from apeg_mjx.dsac.agent import DSACConfig
+from apeg_mjx.dsac.agent import AgentState, DSACConfig
 from apeg_mjx.env import EnvConfig, compact_state, expand_state
 from apeg_mjx.io_utils import (
     atomic_write_bytes,
@@ -55,6 +55,10 @@ from apeg_mjx.trainer import TRAIN, Carry, TrainConfig, Trainer, make_scenes, sc
 CHECKPOINT, POLICY, METRICS, CURVE = ("checkpoint.msgpack", "policy.msgpack", "metrics.jsonl",
                                       "learning_curve.png")
 AGENT = "agent.msgpack"  # the checkpoint's agent alone, for --init-agent on another machine
+SCENES = "scenes"  # OUT/scenes/case_NNNN.txt: the settled bank, read back (bank_scenes)
+HELDOUT_EPISODES = "heldout_episodes.csv"
+HELDOUT_FIELDS = ("level", "round", "case", "scene", "method", "target_success", "attempts",
+                  "grasps", "grasp_successes", "infeasible", "no_grasp")
 
 
 @struct.dataclass
@@ -62,11 +66,7 @@ class AgentFile:
     """What OUT/agent.msgpack holds: the carry's agent under the same tree path (``.agent``)
     as in the checkpoint, so ``--init-agent`` reads either file."""
 
-    agent: object
-SCENES = "scenes"  # OUT/scenes/case_NNNN.txt: the settled bank, read back (bank_scenes)
-HELDOUT_EPISODES = "heldout_episodes.csv"
-HELDOUT_FIELDS = ("level", "round", "case", "scene", "method", "target_success", "attempts",
-                  "grasps", "grasp_successes", "infeasible", "no_grasp")
+    agent: AgentState
 
 
 # --- files -----------------------------------------------------------------------------------

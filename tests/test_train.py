@@ -7,6 +7,7 @@ import jax
 import numpy as np
 import pytest
 
+from apeg_mjx.checkpoint import check_tree
 from apeg_mjx.train import AGENT, CHECKPOINT, CURVE, METRICS, POLICY, TrainConfig, main, run
 
 pytestmark = pytest.mark.slow  # compiles the closed loop / runs whole evaluations or trainings
@@ -146,6 +147,7 @@ def test_init_agent_continues_another_runs_agent_on_a_fresh_replay(straight, tmp
         np.testing.assert_array_equal(agent[k], whole[k])
     agent_bytes = sum(np.asarray(x).nbytes for x in jax.tree_util.tree_leaves(carry.agent))
     assert (out / AGENT).stat().st_size < 1.01 * agent_bytes + 65536  # no replay, no envs
+    check_tree(out / AGENT, carry.agent, "--init-agent", prefix=".agent")  # what train checks
     ft, rows, _ = run(TrainConfig(iterations=1, out=str(tmp_path / "ft"),
                                   init_agent=str(out / CHECKPOINT), **TINY), progress=False)
     assert [r["iteration"] for r in rows] == [1] and int(ft.iteration) == 1
