@@ -1,0 +1,22 @@
+# Issue 31 on the GPU host, after warp.sh installed warp-lang on this warm machine: the env's warp
+# tests on a CUDA device (isolated grasps, NaN isolation, no-slip, island sleeping with the trees
+# awake logged: the cases the CPU skips), then train and the quick evaluation end to end on
+# --impl warp. pytest is not in the image: a carried .pyt/pytest.tar.xz unpacks into /tmp/site;
+# made here from a venv with the test extra: cd .venv/lib/python3.*/site-packages && tar cf -
+# _pytest pytest py.py iniconfig pluggy xdist execnet packaging *pytest*.dist-info
+# pluggy-*.dist-info iniconfig-*.dist-info execnet-*.dist-info packaging-*.dist-info | xz -6.
+source experiments/device/setup.sh
+[ -d /tmp/site/warp ] || { echo "warp-lang not installed on this machine: run warp.sh first"; exit 3; }
+if [ -f .pyt/pytest.tar.xz ] && [ ! -d /tmp/site/_pytest ]; then
+  python3 -c "import tarfile; tarfile.open('.pyt/pytest.tar.xz').extractall('/tmp/site')" || exit 5
+fi
+L=$OUT/warp_e2e.log
+timeout ${E2E_TEST_S:-240} python -m pytest -n 0 -p no:cacheprovider -rA \
+  tests/test_grasp_physics.py tests/test_robot_env.py -k "warp" 2>&1 | tee $L
+timeout ${E2E_TRAIN_S:-150} python -m apeg_mjx.train --impl warp --num-envs ${E2E_ENVS:-64} \
+  --objects 20 --clutter moderate --scenes 16 --eval-scenes 2 --iterations 3 \
+  --warmup-iterations 1 --eval-rounds 1 --time-limit 90 --out /tmp/trwarp 2>&1 | tee -a $L
+timeout ${E2E_EVAL_S:-200} python -m apeg_mjx.eval --quick --levels moderate --impl warp \
+  --out /tmp/evwarp 2>&1 | tee -a $L
+for f in /tmp/trwarp/metrics.jsonl /tmp/trwarp/config.json /tmp/evwarp/*.md /tmp/evwarp/*.csv; do
+  [ -f $f ] && cp $f $OUT/; done
