@@ -10,13 +10,14 @@ source experiments/device/setup.sh
 if [ -f .pyt/pytest.tar.xz ] && [ ! -d /tmp/site/_pytest ]; then
   python3 -c "import tarfile; tarfile.open('.pyt/pytest.tar.xz').extractall('/tmp/site')" || exit 5
 fi
-L=$OUT/warp_e2e.log
+L=$OUT/warp_e2e.log; failed=""
 timeout ${E2E_TEST_S:-240} python -m pytest -n 0 -p no:cacheprovider -rA \
-  tests/test_grasp_physics.py tests/test_robot_env.py -k "warp" 2>&1 | tee $L
+  tests/test_grasp_physics.py tests/test_robot_env.py -k "warp" 2>&1 | tee $L || failed+=" tests"
 timeout ${E2E_TRAIN_S:-150} python -m apeg_mjx.train --impl warp --num-envs ${E2E_ENVS:-64} \
   --objects 20 --clutter moderate --scenes 16 --eval-scenes 2 --iterations 3 \
-  --warmup-iterations 1 --eval-rounds 1 --time-limit 90 --out /tmp/trwarp 2>&1 | tee -a $L
+  --warmup-iterations 1 --eval-rounds 1 --time-limit 90 --out /tmp/trwarp 2>&1 | tee -a $L || failed+=" train"
 timeout ${E2E_EVAL_S:-200} python -m apeg_mjx.eval --quick --levels moderate --impl warp \
-  --out /tmp/evwarp 2>&1 | tee -a $L
+  --out /tmp/evwarp 2>&1 | tee -a $L || failed+=" eval"
 for f in /tmp/trwarp/metrics.jsonl /tmp/trwarp/config.json /tmp/evwarp/*.md /tmp/evwarp/*.csv; do
   [ -f $f ] && cp $f $OUT/; done
+[ -z "$failed" ] || { echo "failed:$failed"; exit 1; }
