@@ -12,6 +12,7 @@ export PYTHONPATH=/tmp/site:$PWD
 export JAX_COMPILATION_CACHE_DIR=/tmp/jaxcache
 mkdir -p /tmp/warp-parts
 for d in .warpa .warpb .warpc; do [ -f $d/part ] && cp $d/part /tmp/warp-parts/${d#.}; done
+[ -f .warpa/sha256 ] && cp .warpa/sha256 /tmp/warp-parts/sha256
 echo "call at $(date -u +%T)" >> /tmp/warp-parts/probe.txt
 cat /tmp/warp-parts/probe.txt; ls -la /tmp/warp-parts
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader; nproc

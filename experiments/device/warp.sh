@@ -1,19 +1,17 @@
 # Issue 31 on the GPU host: warp-lang 1.18.0 (a 149 MB wheel) travels as the xz tarball of its
-# unpacked files (101 MB) in three carried parts: .warpa with .whl on the first call, then .warpb
-# and .warpc, one a call on the warm machine (setup.sh gathers them in /tmp/warp-parts). Made
-# here from the wheel (sha256 090962bf...): unzip it into x/, `tar cf - -C x . | xz -9`, then
-# `head -c 22000000` / the next 53000000 bytes / the rest. Once all three are there: the
-# tarball's sha256 checked, unpacked into /tmp/site, every file checked against the wheel's
-# RECORD; then WARP_ARGS for the backend benchmark (default: c on every core and warp at two
-# batches, both levels, side by side on this host, into the json that bench.sh also fills).
+# unpacked files (about 101 MB) in three carried parts made by warp_parts.sh: .warpa (with the
+# tarball's sha256) with .whl on the first call, then .warpb and .warpc, one a call on the warm
+# machine (setup.sh gathers them in /tmp/warp-parts). Once all three are there: the tarball's
+# sha256 checked, unpacked into /tmp/site, every file checked against the wheel's RECORD; then
+# WARP_ARGS for the backend benchmark (default: c on every core and warp at two batches, both
+# levels, side by side on this host, into the json that bench.sh also fills).
 source experiments/device/setup.sh
 W=/tmp/warp-parts
-SHA=a500efceb46ff3814ecd85697fa5e8b32a00c82d97c601f83d8106253854f10d
 if [ ! -d /tmp/site/warp ]; then
   for p in warpa warpb warpc; do
     [ -f $W/$p ] || { echo "part $p not here yet: carry .${p} next"; exit 0; }; done
   cat $W/warpa $W/warpb $W/warpc > /tmp/warp.tar.xz
-  echo "$SHA  /tmp/warp.tar.xz" | sha256sum -c || exit 4
+  echo "$(cat $W/sha256)  /tmp/warp.tar.xz" | sha256sum -c || exit 4
   python3 -c "import tarfile; tarfile.open('/tmp/warp.tar.xz').extractall('/tmp/site')" || exit 5
   python3 - <<'PY' || exit 5
 import base64, csv, glob, hashlib, os
