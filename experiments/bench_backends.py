@@ -17,7 +17,10 @@ largest ``c`` row's on the same grasps. The
 reference column is ``mj_step`` on one thread of this host on the same model.
 
 Rows already in ``--json`` (same level, backend, threads and batch) are kept and not rerun, so
-a long sweep continues over several calls.
+a long sweep continues over several calls. ``--compile-only`` compiles each row's three programs
+and times nothing: run in the background with JAX's persistent cache
+(``JAX_COMPILATION_CACHE_DIR``), it lets a later call time a program whose compilation outlasts
+one call (MJX-JAX's grasp step on a GPU host).
 
     python experiments/bench_backends.py                         # CPU: c at batch 8, jax at 2
     python experiments/bench_backends.py --levels moderate severe --c 1:32 16:1024 \
@@ -72,8 +75,9 @@ def compiled(fn, *args):
 
 
 def time_backend(world, scenes, grasps, impl: str, threads: int, B: int, reps: int,
-                 sleep_tolerance: float = 0.0) -> dict:
-    """One row: ``impl`` at batch ``B``; warp with island sleeping where ``sleep_tolerance`` > 0."""
+                 sleep_tolerance: float = 0.0, compile_only: bool = False) -> dict:
+    """One row: ``impl`` at batch ``B``; warp with island sleeping where ``sleep_tolerance`` > 0.
+    ``compile_only``: the three programs' compile seconds alone (reset runs, nothing else)."""
     case, act = grasps
     pick = np.arange(B) % len(case)
     case_b = jnp.asarray(case[pick])
@@ -85,6 +89,12 @@ def time_backend(world, scenes, grasps, impl: str, threads: int, B: int, reps: i
     keys = jax.random.split(jax.random.PRNGKey(0), B)
     f_reset, reset_s = compiled(jax.jit(jax.vmap(env.reset_to)), keys, case_b)
     st = jax.block_until_ready(f_reset(keys, case_b))
+    if compile_only:
+        _, grasp_s = compiled(jax.jit(jax.vmap(env.step)), st, act_b)
+        out_shape = jax.eval_shape(jax.vmap(env.step), st, act_b)
+        _, prop_s = compiled(jax.jit(jax.vmap(loop.propose)), out_shape, keys)
+        return {"impl": env.impl, "batch": B, "device": str(jax.devices()[0].device_kind),
+                "compile_s": {"reset": reset_s, "grasp": grasp_s, "propose": prop_s}}
     f_grasp, grasp_s = compiled(jax.jit(jax.vmap(env.step)), st, act_b)
     out = jax.block_until_ready(f_grasp(st, act_b))  # warm-up (Batch creation)
     f_prop, prop_s = compiled(jax.jit(jax.vmap(loop.propose)), out, keys)
@@ -133,6 +143,8 @@ def main(argv=None):
     p.add_argument("--per-case", type=int, default=40, help="fixed grasps per case (at most)")
     p.add_argument("--reps", type=int, default=3)
     p.add_argument("--json", default=None)
+    p.add_argument("--compile-only", action="store_true",
+                   help="compile each row's programs (into the persistent cache), time nothing")
     args = p.parse_args(argv)
     from apeg_mjx.cases import load_cases
 
@@ -156,6 +168,10 @@ def main(argv=None):
         world, case, act, _ = fixed_grasps(scenes, args.per_case)
         console.print(f"{level}: {len(case)} fixed grasps on {len(scenes)} cases")
         for impl, threads, B, tol in runs:
+            if args.compile_only:
+                console.log({"level": level, **time_backend(
+                    world, scenes, (case, act), impl, threads or 1, B, 0, tol, compile_only=True)})
+                continue
             r = {"level": level, "objects": len(scenes[0].object_names), "fixed_grasps": len(case),
                  **time_backend(world, scenes, (case, act), impl, threads or 1, B, args.reps,
                                 tol)}
@@ -163,6 +179,8 @@ def main(argv=None):
             rows.append(r)
             if args.json:
                 atomic_write_text(args.json, json.dumps({"rows": rows}, indent=1))
+    if args.compile_only:
+        return
     t = Table(title="Grasp physics backends: grasp attempts/s and grasp-observe cycles/s")
     for c in ("level", "objects", "device", "impl", "threads", "batch", "compile s", "grasps/s",
               "cycles/s", "cycles/s vs jax best", "C share of cycle", "S/F/I/N",
