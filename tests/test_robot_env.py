@@ -108,7 +108,9 @@ def test_backends_render_the_same_depth_and_segmentation(moderate_scene, view_q,
 def test_noslip_acts_from_noslip_from_on(moderate_scene, view_q, impl):
     """MuJoCo's no-slip solver (c and warp) runs from step ``noslip_from`` on and only there: a
     split after the last step equals no split bit for bit; from step 0 the pile's contact
-    forces, and so its objects' states, change."""
+    forces, and so its objects' states, change. On a GPU Warp's contacts come in run-to-run
+    order (atomic counters), so there the split equals no split within 1e-5 (qpos units), under
+    a tenth of what no-slip from step 0 changes (6.7e-4 at most here on the CPU)."""
     from apeg_mjx.env import make_physics
 
     world = build_world(moderate_scene)
@@ -124,8 +126,14 @@ def test_noslip_acts_from_noslip_from_on(moderate_scene, view_q, impl):
         return np.asarray(jax.jit(sim)(data)[0].qpos[0])
 
     plain = run(None)
-    np.testing.assert_array_equal(run(steps), plain)
-    assert np.abs(run(0) - plain).max() > 0
+    if impl.startswith("warp") and jax.default_backend() != "cpu":
+        spread = np.abs(run(None) - plain).max()
+        split = np.abs(run(steps) - plain).max()
+        assert split <= 1e-5, f"the split moved qpos {split} (no split run twice: {spread})"
+        assert np.abs(run(0) - plain).max() > 1e-4
+    else:
+        np.testing.assert_array_equal(run(steps), plain)
+        assert np.abs(run(0) - plain).max() > 0
 
 
 def test_mink_ik_reaches_fk_targets_and_reports_unreachable(mink_ik, view_q):

@@ -1,5 +1,6 @@
 # Sourced at the start of every GPU-host call (the device tool). The first call carries .whl
-# (../shared/device/wheels.sh) and installs it to /tmp/site; later calls on the warm machine reuse
+# (../shared/device/wheels.sh, coacd included: the decomposition cache's key reads its version)
+# and installs it to /tmp/site; later calls on the warm machine reuse
 # it. Carried parts of the warp-lang wheel (.warpa/part ...) are gathered under /tmp/warp-parts.
 set -o pipefail
 export PYTHONUNBUFFERED=1

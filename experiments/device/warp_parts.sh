@@ -1,18 +1,21 @@
 #!/usr/bin/env bash
 # Makes the carried parts of warp-lang 1.18.0 for warp.sh (the GPU image has no warp and a call
 # carries at most 64 MiB): the wheel (149 MB) unzipped and packed as a reproducible xz tarball
-# (about 101 MB), cut into .warpa (carried with .whl), .warpb and .warpc (one a call), each a
-# `part` file; .warpa also holds the tarball's sha256, which warp.sh checks before unpacking.
+# (about 101 MB; its entries are the wheel's top folders, so unpacking leaves /tmp/site's own
+# mode and mtime alone), cut into .warpa (17 MB, carried with the 31 MB of .whl), .warpb
+# (50 MB) and .warpc (the rest), one a call, each a `part` file; .warpa also holds the tarball's
+# sha256, which warp.sh checks before unpacking.
 # Usage, from the project root, with the wheel downloaded (pip download warp-lang==1.18.0 for
 # Python 3.12, manylinux_2_28_x86_64): experiments/device/warp_parts.sh WHEEL [A_BYTES B_BYTES]
 set -euo pipefail
-wheel=$(realpath "$1"); a=${2:-22000000}; b=${3:-50000000}
+wheel=$(realpath "$1"); a=${2:-17000000}; b=${3:-50000000}
 cd "$(git rev-parse --show-toplevel)"
 for d in .warpa .warpb .warpc; do
   grep -qx "/$d/" .git/info/exclude 2>/dev/null || echo "/$d/" >> .git/info/exclude; done
 tmp=$(mktemp -d); trap 'rm -rf "$tmp"' EXIT
 python3 -c "import sys, zipfile; zipfile.ZipFile(sys.argv[1]).extractall(sys.argv[2])" "$wheel" "$tmp/x"
-tar --sort=name --mtime=@0 --owner=0 --group=0 --numeric-owner -cf - -C "$tmp/x" . \
+tar --sort=name --mtime=@0 --owner=0 --group=0 --numeric-owner -cf - -C "$tmp/x" \
+  $(ls "$tmp/x") \
   | xz -9 -T2 > "$tmp/warp.tar.xz"
 rm -rf .warpa .warpb .warpc; mkdir .warpa .warpb .warpc
 python3 - "$tmp/warp.tar.xz" "$a" "$b" <<'PY'
