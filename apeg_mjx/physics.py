@@ -314,6 +314,7 @@ class CPhysics(Physics):
         self._batches: dict[int, object] = {}
         self._lock = threading.Lock()
         self.host_seconds = 0.0  # spent in MuJoCo C calls (and their copies), for benchmarks
+        self.host_steps = 0  # mj_step calls of simulations (one per simulation and step), same
         # Diagnostics (experiments/grasp_failures.py): a list here makes every simulate call
         # append (batch size, active sim ids (A,), qpos after each step (A, steps, nq) float64).
         self.qpos_trace: list | None = None
@@ -396,6 +397,7 @@ class CPhysics(Physics):
             qvel[np.ix_(ids, self.arm_vadr)] = (targets[ids, t] - starts[ids, t]) / self.dt
             ctrl[np.ix_(ids, self.arm_act)] = targets[ids, t]
             ctrl[ids, self.finger_act] = grip[ids, t]
+            self.host_steps += len(ids)
             try:
                 b.step(ids)
             except SimulationError as e:

@@ -100,11 +100,13 @@ def time_backend(world, scenes, grasps, impl: str, threads: int, B: int, reps: i
     f_prop, prop_s = compiled(jax.jit(jax.vmap(loop.propose)), out, keys)
     jax.block_until_ready(f_prop(out, keys))
     h0 = getattr(env.physics, "host_seconds", None)
+    s0 = getattr(env.physics, "host_steps", None)
     t0 = time.perf_counter()
     for _ in range(reps):
         jax.block_until_ready(f_grasp(st, act_b))
     grasp_t = (time.perf_counter() - t0) / reps
     host_t = (env.physics.host_seconds - h0) / reps if h0 is not None else None
+    steps = (env.physics.host_steps - s0) / reps if s0 is not None else None
     t0 = time.perf_counter()
     for _ in range(reps):
         jax.block_until_ready(f_prop(out, keys))
@@ -116,6 +118,10 @@ def time_backend(world, scenes, grasps, impl: str, threads: int, B: int, reps: i
             "compile_s": reset_s + grasp_s + prop_s, "grasps_per_s": B / grasp_t,
             "cycles_per_s": B / (grasp_t + prop_t),
             "host_share": None if host_t is None else host_t / (grasp_t + prop_t),
+            # c: physics steps per grasp (the executed grasps' approach to hold, release and
+            # settling) and steps/s per thread over the grasp step's wall time
+            "steps_per_grasp": None if steps is None else steps / B,
+            "steps_per_s_thread": None if steps is None else steps / (grasp_t * threads),
             "outcomes": np.bincount(outcome, minlength=4).tolist(),
             "outcome": outcome[:len(case)].tolist(),
             "grasped": np.asarray(out.info["grasped"])[:len(case)].tolist(),
@@ -184,7 +190,7 @@ def main(argv=None):
     t = Table(title="Grasp physics backends: grasp attempts/s and grasp-observe cycles/s")
     for c in ("level", "objects", "device", "impl", "threads", "batch", "compile s", "grasps/s",
               "cycles/s", "cycles/s vs jax best", "C share of cycle", "S/F/I/N",
-              "agree with c ref", "mj_step/s (1 thread)"):
+              "agree with c ref", "steps/grasp", "steps/s/thread", "mj_step/s (1 thread)"):
         t.add_column(c, justify="right")
     for r in rows:
         same = [q for q in rows if q["level"] == r["level"]]
@@ -200,6 +206,8 @@ def main(argv=None):
                   "/".join(map(str, r["outcomes"])),
                   "-" if ref is None else f"{agreement(r, ref):.3f} of "
                   f"{min(len(r['outcome']), len(ref['outcome']))}",
+                  "-" if r.get("steps_per_grasp") is None else f"{r['steps_per_grasp']:.0f}",
+                  "-" if r.get("steps_per_s_thread") is None else f"{r['steps_per_s_thread']:.0f}",
                   f"{r['ref_steps_per_s']:.0f}")
     console.print(t)
 

@@ -136,6 +136,22 @@ def test_noslip_acts_from_noslip_from_on(moderate_scene, view_q, impl):
         assert np.abs(run(0) - plain).max() > 0
 
 
+def test_c_counts_one_step_per_active_simulation(moderate_scene, view_q):
+    """``host_steps`` (the benchmarks' steps per grasp) counts each active simulation's steps
+    and none of an inactive one's."""
+    from apeg_mjx.env import make_physics
+
+    world = build_world(moderate_scene)
+    phys = make_physics(world, "c", 8, 0.002)
+    q = jnp.asarray(initial_qpos(world, view_q), jnp.float32)
+    data = jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), phys.data0.replace(qpos=q))
+    steps = 5
+    arm = jnp.tile(q[jnp.asarray(phys.arm_qadr)], (steps, 1))
+    sim = jax.vmap(lambda d, a: phys.simulate(d, arm, arm, jnp.zeros(steps), a))
+    jax.block_until_ready(jax.jit(sim)(data, jnp.array([True, False])))
+    assert phys.host_steps == steps
+
+
 def test_mink_ik_reaches_fk_targets_and_reports_unreachable(mink_ik, view_q):
     rng = np.random.default_rng(1)
     for _ in range(8):
