@@ -98,11 +98,12 @@ class EnvConfig:
                            "arena, which all envs of a call share: 256 contacts an env; train "
                            "and eval set it to their batch)")
     warp_constraints: int = field(2048, "constraint rows per env (warp: MJX-Warp's njmax)")
-    sleep: bool = field(False, "island sleeping (warp on a CUDA device: MuJoCo's "
-                        "mjENBL_SLEEP): a tree at rest stops being integrated until something "
-                        "touches it")
-    sleep_tolerance: float = field(1e-3, "speed under which a tree falls asleep (warp with "
-                                   "--sleep; MuJoCo's opt.sleep_tolerance)")
+    sleep: bool = field(False, "island sleeping (MuJoCo's mjENBL_SLEEP; c, or warp on a CUDA "
+                        "device): a tree at rest stops being integrated until something "
+                        "touches it; every tree starts each simulation awake (c: one MjData "
+                        "per env, about 43 MB at 30 objects)")
+    sleep_tolerance: float = field(1e-3, "speed under which a tree falls asleep (with --sleep; "
+                                   "MuJoCo's opt.sleep_tolerance)")
     render_chunks: int = field(8, "pixel blocks a depth image is cast in, one after another "
                                "(the same image; MJX backends): more blocks, less memory")
 
@@ -126,10 +127,10 @@ class EnvConfig:
         check_range("EnvConfig.warp_envs", self.warp_envs, 1, 1 << 20)
         check_range("EnvConfig.warp_constraints", self.warp_constraints, 1, 1 << 20)
         check_range("EnvConfig.sleep_tolerance", self.sleep_tolerance, 1e-8, 1.0)
-        if self.sleep and self.impl != "warp":
-            raise ValueError(f"EnvConfig.sleep needs impl='warp' (MJX-Warp), not {self.impl!r}: "
-                             "the c and jax backends here step every tree")
-        if self.sleep and jax.default_backend() == "cpu":
+        if self.sleep and self.impl == "jax":
+            raise ValueError("EnvConfig.sleep needs impl='c' or 'warp', not 'jax': MJX-JAX "
+                             "steps every tree")
+        if self.sleep and self.impl == "warp" and jax.default_backend() == "cpu":
             raise ValueError("EnvConfig.sleep needs a CUDA device: on MJX-Warp's CPU kernels "
                              "island sleeping is not reproducible run to run (a whole call's "
                              "grasps fail in some runs); run warp awake or use impl='c'")
@@ -173,14 +174,15 @@ def make_physics(world, impl: str, collision_checks: int, collision_depth: float
     """The backend ``impl`` ("auto", "c", "jax", "warp") for ``world``, stepping ``sim_dt``
     seconds (0: the backend's ``DEFAULT_SIM_DT``); ``noslip_iterations`` of MuJoCo's no-slip
     solver where a simulation asks for it (``c`` and ``warp``: MJX-JAX has none); for MJX-Warp
-    the most envs one call steps, the constraint rows per env and, where above 0, island
-    sleeping at that tolerance."""
+    the most envs one call steps and the constraint rows per env; where ``sleep_tolerance`` is
+    above 0, island sleeping at that tolerance (``c``, ``warp``)."""
     from apeg_mjx.physics import DEFAULT_SIM_DT, CPhysics, MjxPhysics, resolve_impl
 
     impl = resolve_impl(impl)
     dt = sim_dt or DEFAULT_SIM_DT[impl]
     if impl == "c":
-        return CPhysics(world, collision_checks, collision_depth, dt, threads, noslip_iterations)
+        return CPhysics(world, collision_checks, collision_depth, dt, threads, noslip_iterations,
+                        sleep_tolerance)
     if impl == "warp":
         from apeg_mjx.physics_warp import WarpPhysics
 

@@ -296,13 +296,20 @@ class CPhysics(Physics):
     impl = "c"
 
     def __init__(self, world, collision_checks: int, collision_depth: float, sim_dt: float,
-                 threads: int = 0, noslip_iterations: int = 0):
+                 threads: int = 0, noslip_iterations: int = 0, sleep_tolerance: float = 0.0):
         from apeg_mjx.camera import RAY_GEOMGROUP, pixel_rays
 
         super().__init__(world, collision_checks, collision_depth, sim_dt, noslip_iterations)
         self.threads = threads or default_threads()
         m = self.cmodel = copy.copy(world.c_model)
         m.opt.timestep = sim_dt
+        # Island sleeping: MuJoCo keeps each simulation's sleep bookkeeping in its own MjData
+        # (a persistent Batch); every call starts from a reset one, all trees awake, and a
+        # tree at rest for MuJoCo's 10 steps sleeps until something touches it.
+        self.sleep = sleep_tolerance > 0
+        if self.sleep:
+            m.opt.enableflags |= int(mujoco.mjtEnableBit.mjENBL_SLEEP)
+            m.opt.sleep_tolerance = sleep_tolerance
         # The same model with MuJoCo's no-slip solver on: swapped in (``Batch.set_models``)
         # for the steps of a simulation from ``noslip_from`` on.
         self.noslip_model = copy.copy(m)
@@ -315,6 +322,9 @@ class CPhysics(Physics):
         self._lock = threading.Lock()
         self.host_seconds = 0.0  # spent in MuJoCo C calls (and their copies), for benchmarks
         self.host_steps = 0  # mj_step calls of simulations (one per simulation and step), same
+        # With sleeping, a list here gets per simulated step the trees awake of every simulation
+        # of the call (experiments, tests), as WarpPhysics.awake_log.
+        self.awake_log: list | None = None
         # Diagnostics (experiments/grasp_failures.py): a list here makes every simulate call
         # append (batch size, active sim ids (A,), qpos after each step (A, steps, nq) float64).
         self.qpos_trace: list | None = None
@@ -327,8 +337,10 @@ class CPhysics(Physics):
         if n not in self._batches:
             from mujoco.batch import Batch
 
-            b = Batch(self.cmodel, n, min(self.threads, n))
+            b = Batch(self.cmodel, n, min(self.threads, n), persistent=self.sleep)
             views = {f: b.bind(f) for f in C_FIELDS}
+            if self.sleep:
+                views["tree_asleep"] = b.bind("tree_asleep")  # < 0: awake
             self._batches[n] = (b, views, b.bind("sensordata"), b.bind("cam_xpos"),
                                 b.bind("cam_xmat"))
         return self._batches[n]
@@ -339,6 +351,8 @@ class CPhysics(Physics):
         lead = _lead(fields["qpos"], 1)
         n = int(np.prod(lead))
         b = self.batch(n)
+        if self.sleep:  # another state than the sleep bookkeeping's: every tree awake
+            b[0].reset(stage=mujoco.mjtStage.mjSTAGE_NONE)
         for f in C_FIELDS:
             v = np.asarray(fields[f], np.float64).reshape((n,) + b[1][f].shape[1:])
             b[1][f][:] = v
@@ -407,6 +421,8 @@ class CPhysics(Physics):
                 failed[e.ids] = True
                 ids = ids[~failed[ids]]
             hit[ids] |= self._collided(sens[ids])
+            if self.awake_log is not None and self.sleep:
+                self.awake_log.append((views["tree_asleep"] < 0).sum(-1))
             if trace is not None:
                 trace[:, t] = qpos[traced]
         held[ids] = self._held(sens[ids])  # at the last step

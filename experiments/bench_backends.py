@@ -9,11 +9,12 @@ start view, the confidence pick first; repeated where B is larger than their cou
 - cycle: that grasp, then ``vmap(loop.propose)`` on its states (perception, next best view,
   candidates), two programs called in turn as the loop does -> cycles/s;
 
-for ``c`` (MuJoCo C, ``mujoco.batch.Batch``) at 1 thread and at every core, and for ``jax``
-(MJX) or ``warp`` (MJX-Warp, awake and with island sleeping) at the batch sizes given; with
+for ``c`` (MuJoCo C, ``mujoco.batch.Batch``) at 1 thread and at every core (awake, and with
+island sleeping at ``--c-sleep``), and for ``jax`` (MJX) or ``warp`` (MJX-Warp, awake and with
+island sleeping) at the batch sizes given; with
 compile seconds, the share of a cycle spent in MuJoCo C (host), the outcome counts (success /
 failure / infeasible / no grasp) and the rate of outcomes (class and object lifted) equal to the
-largest ``c`` row's on the same grasps. The
+largest awake ``c`` row's on the same grasps. The
 reference column is ``mj_step`` on one thread of this host on the same model.
 
 Rows already in ``--json`` (same level, backend, threads and batch) are kept and not rerun, so
@@ -76,7 +77,7 @@ def compiled(fn, *args):
 
 def time_backend(world, scenes, grasps, impl: str, threads: int, B: int, reps: int,
                  sleep_tolerance: float = 0.0, compile_only: bool = False) -> dict:
-    """One row: ``impl`` at batch ``B``; warp with island sleeping where ``sleep_tolerance`` > 0.
+    """One row: ``impl`` at batch ``B``; with island sleeping where ``sleep_tolerance`` > 0.
     ``compile_only``: the three programs' compile seconds alone (reset runs, nothing else)."""
     case, act = grasps
     pick = np.arange(B) % len(case)
@@ -146,6 +147,8 @@ def main(argv=None):
                    help="MJX-Warp batch sizes (where warp imports)")
     p.add_argument("--warp-sleep", type=float, nargs="*", default=[], metavar="TOLERANCE",
                    help="also each warp batch with island sleeping at these sleep tolerances")
+    p.add_argument("--c-sleep", type=float, nargs="*", default=[], metavar="TOLERANCE",
+                   help="also each c run with island sleeping at these sleep tolerances")
     p.add_argument("--per-case", type=int, default=40, help="fixed grasps per case (at most)")
     p.add_argument("--reps", type=int, default=3)
     p.add_argument("--json", default=None)
@@ -163,8 +166,8 @@ def main(argv=None):
     key = lambda r: (r["level"], r["impl"], r["threads"], r["batch"],  # noqa: E731
                      r.get("sleep_tolerance", 0.0))
     for level in args.levels:
-        runs = [("c", int(t) or default_threads(), int(B), 0.0)
-                for t, B in (r.split(":") for r in args.c)]
+        runs = [("c", int(t) or default_threads(), int(B), tol)
+                for t, B in (r.split(":") for r in args.c) for tol in [0.0, *args.c_sleep]]
         runs += [("jax", None, B, 0.0) for B in args.jax_batch]
         runs += [("warp", None, B, tol) for B in args.warp_batch for tol in [0.0, *args.warp_sleep]]
         runs = [r for r in runs if (level, *r) not in {key(q) for q in rows}]
@@ -195,7 +198,8 @@ def main(argv=None):
     for r in rows:
         same = [q for q in rows if q["level"] == r["level"]]
         jax_best = max([q["cycles_per_s"] for q in same if q["impl"] == "jax"] or [float("nan")])
-        ref = max([q for q in same if q["impl"] == "c"], key=lambda q: q["batch"], default=None)
+        ref = max([q for q in same if q["impl"] == "c" and not q.get("sleep_tolerance")],
+                  key=lambda q: q["batch"], default=None)
         tol = r.get("sleep_tolerance", 0.0)
         t.add_row(r["level"], str(r["objects"]), r.get("device", "?"),
                   r["impl"] + (f", sleep {tol:g}" if tol else ""),

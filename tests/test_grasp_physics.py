@@ -1,11 +1,11 @@
 """The grasp module's top-scored candidate, executed in MJX physics, on isolated objects.
 
-On each physics backend (MuJoCo C, MJX, MJX-Warp awake, and with island sleeping where a CUDA
-device runs Warp: ``EnvConfig`` refuses sleeping on a CPU). The real pipeline: the
-env renders the start view, ``ClosedLoop.propose`` grounds, crops the target's cloud and
-generates candidates, the most confident one is executed. 10 settled random poses each of a 4 cm
-box and a 66 mm soda can (lying on its side); at least 90 % must be lifted, and no candidate may
-exceed the stroke or collide with the observed cloud.
+On each physics backend (MuJoCo C, MJX, MJX-Warp awake; MuJoCo C with island sleeping, and
+MJX-Warp with it where a CUDA device runs Warp: ``EnvConfig`` refuses Warp's sleeping on a
+CPU). The real pipeline: the env renders the start view, ``ClosedLoop.propose`` grounds, crops
+the target's cloud and generates candidates, the most confident one is executed. 10 settled
+random poses each of a 4 cm box and a 66 mm soda can (lying on its side); at least 90 % must be
+lifted, and no candidate may exceed the stroke or collide with the observed cloud.
 """
 
 import importlib.util
@@ -24,16 +24,18 @@ WARP_SLEEP = pytest.param("warp_sleep", marks=[
     pytest.mark.slow, NO_WARP,
     pytest.mark.skipif(jax.default_backend() == "cpu",
                        reason="island sleeping needs a CUDA device (EnvConfig refuses it on a "
-                              "CPU: test_sleep_is_refused_off_warp_and_on_a_cpu)")])
+                              "CPU: test_sleep_is_refused_on_jax_and_for_warp_on_a_cpu)")])
+
+C_SLEEP = pytest.param("c_sleep", marks=pytest.mark.slow)
 
 SEEDS = 10
 OBJECTS = ("block_red", "can_soda")
 
 
-@pytest.fixture(scope="module", params=[*BACKENDS, WARP_SLEEP])
+@pytest.fixture(scope="module", params=[*BACKENDS, C_SLEEP, WARP_SLEEP])
 def isolated_run(request):
-    """The pipeline's top candidate on every isolated pose, on each physics backend (warp_sleep:
-    warp with island sleeping, logging the trees awake)."""
+    """The pipeline's top candidate on every isolated pose, on each physics backend (c_sleep,
+    warp_sleep: with island sleeping, logging the trees awake)."""
     from apeg_mjx.env import EnvConfig
     from apeg_mjx.loop import ClosedLoop
     from apeg_mjx.world import build_world
@@ -41,8 +43,8 @@ def isolated_run(request):
     scenes = isolated_scenes(OBJECTS, SEEDS)
     world = build_world(scenes[0])
     n = len(scenes)
-    sleep = request.param == "warp_sleep"
-    impl = "warp" if sleep else request.param
+    impl, _, sleep = request.param.partition("_")
+    sleep = bool(sleep)
     loop = ClosedLoop.build(world, scenes, EnvConfig(impl=impl, warp_envs=n, sleep=sleep))
     if sleep:
         loop.env.physics.awake_log = []
@@ -59,11 +61,12 @@ def isolated_run(request):
     return scenes, prop, best, outcome, grasped, loop.env.physics
 
 
-def test_sleep_is_refused_off_warp_and_on_a_cpu():
+def test_sleep_is_refused_on_jax_and_for_warp_on_a_cpu():
     from apeg_mjx.env import EnvConfig
 
-    with pytest.raises(ValueError, match="EnvConfig.sleep needs impl='warp'"):
-        EnvConfig(impl="c", sleep=True)
+    with pytest.raises(ValueError, match="EnvConfig.sleep needs impl='c' or 'warp', not 'jax'"):
+        EnvConfig(impl="jax", sleep=True)
+    assert EnvConfig(impl="c", sleep=True).sleep
     if importlib.util.find_spec("warp") is None:
         return  # impl='warp' itself is refused without warp-lang (test_cli)
     if jax.default_backend() == "cpu":
@@ -102,7 +105,7 @@ def test_shape_features_see_the_lying_cans_long_axis(isolated_run):
     assert np.all(np.abs(shape[:, 3] - 0.033) < 0.012), shape[:, 3]  # m below the top
 
 
-@pytest.mark.parametrize("isolated_run", [WARP_SLEEP], indirect=True)
+@pytest.mark.parametrize("isolated_run", [C_SLEEP, WARP_SLEEP], indirect=True)
 def test_settled_objects_sleep_until_the_gripper_reaches_them(isolated_run):
     # per env and step, the trees awake: the arm (actuated, never asleep), the object on the
     # table and the one parked beside it; every tree starts awake
