@@ -98,10 +98,9 @@ class EnvConfig:
                            "arena, which all envs of a call share: 256 contacts an env; train "
                            "and eval set it to their batch)")
     warp_constraints: int = field(2048, "constraint rows per env (warp: MJX-Warp's njmax)")
-    sleep: bool = field(False, "island sleeping (MuJoCo's mjENBL_SLEEP; c, or warp on a CUDA "
-                        "device): a tree at rest stops being integrated until something "
-                        "touches it; every tree starts each simulation awake (c: one MjData "
-                        "per env, about 43 MB at 30 objects)")
+    sleep: bool = field(False, "island sleeping (mjENBL_SLEEP; c, or warp on a CUDA device): a "
+                        "tree at rest stops being integrated until touched; every tree starts "
+                        "each simulation awake (c: one MjData per env, 43 MB at 30 objects)")
     sleep_tolerance: float = field(1e-3, "speed under which a tree falls asleep (with --sleep; "
                                    "MuJoCo's opt.sleep_tolerance)")
     render_chunks: int = field(8, "pixel blocks a depth image is cast in, one after another "
