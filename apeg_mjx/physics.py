@@ -321,7 +321,7 @@ class CPhysics(Physics):
         self._batches: dict[int, object] = {}
         self._lock = threading.Lock()
         self.host_seconds = 0.0  # spent in MuJoCo C calls (and their copies), for benchmarks
-        self.host_steps = 0  # mj_step calls of simulations (one per simulation and step), same
+        self.host_steps = 0  # simulation steps run (one per simulation and step), likewise
         # With sleeping, a list here gets per simulated step the trees awake of every simulation
         # of the call (experiments, tests), as WarpPhysics.awake_log.
         self.awake_log: list | None = None

@@ -43,8 +43,8 @@ def isolated_run(request):
     scenes = isolated_scenes(OBJECTS, SEEDS)
     world = build_world(scenes[0])
     n = len(scenes)
-    impl, _, sleep = request.param.partition("_")
-    sleep = bool(sleep)
+    impl, _, variant = request.param.partition("_")  # "c", "warp", "c_sleep", "warp_sleep"
+    sleep = variant == "sleep"
     loop = ClosedLoop.build(world, scenes, EnvConfig(impl=impl, warp_envs=n, sleep=sleep))
     if sleep:
         loop.env.physics.awake_log = []
