@@ -4,15 +4,18 @@
 # that it outlives the call, the compilation of those MJX-JAX rows into JAX's persistent cache
 # (it outlasts one call): a later call on the warm machine times them from the cache with
 # BENCH_ARGS "--levels moderate --c --jax-batch 256". It takes no GPU memory ahead (no
-# preallocation) and two of the host's cores (the last two: other calls' timings keep the rest); its log is /tmp/jax_bg.log, shown by setup.sh at every call.
+# preallocation) and four of the host's cores (the last four: later calls' timings keep the rest); its log is /tmp/jax_bg.log, shown by setup.sh at every call.
 source experiments/device/setup.sh
 timeout ${BENCH_S:-540} python experiments/bench_backends.py \
   ${BENCH_ARGS:---levels moderate severe --c 1:32 0:1024 --jax-batch 256 --reps 2} \
   --json /tmp/bench.json 2>&1 | tee -a /tmp/bench.log
 cp /tmp/bench.json $OUT/bench_backends_gpu.json; cp /tmp/bench.log $OUT/bench_backends_gpu.log
 if [ -n "${JAX_BG:-}" ]; then
-  pin=""; command -v taskset > /dev/null && pin="taskset -c $(($(nproc) - 2)),$(($(nproc) - 1))"
-  setsid nohup env XLA_PYTHON_CLIENT_PREALLOCATE=false $pin python experiments/bench_backends.py \
-    --c $JAX_BG --compile-only > /tmp/jax_bg.log 2>&1 < /dev/null &
+  pin=""; command -v taskset > /dev/null && pin="taskset -c $(($(nproc) - 4))-$(($(nproc) - 1))"
+  # Its own copy of the packages and of the code: later calls unpack warp-lang into /tmp/site
+  # and replace the checkout while it compiles (JAX's cache key strips source locations).
+  rm -rf /tmp/bg && mkdir -p /tmp/bg && cp -r /tmp/site /tmp/bg/site && cp -r apeg_mjx experiments /tmp/bg/
+  (cd /tmp/bg && setsid nohup env XLA_PYTHON_CLIENT_PREALLOCATE=false PYTHONPATH=/tmp/bg/site:/tmp/bg \
+    $pin python experiments/bench_backends.py --c $JAX_BG --compile-only > /tmp/jax_bg.log 2>&1 < /dev/null &)
   echo "MJX-JAX compilation started in the background: $JAX_BG"
 fi
