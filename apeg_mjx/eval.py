@@ -176,7 +176,7 @@ def run_settings(cfg: EvalConfig, actor_params=None) -> dict:
     else:
         cases = {lv: digest(sorted((cfg.cases_path / lv).glob("case_*.txt")))
                  for lv in LEVELS if (cfg.cases_path / lv).is_dir()}
-    env = dataclasses.asdict(EnvConfig(impl=resolve_impl(cfg.impl)))
+    env = dataclasses.asdict(EnvConfig(impl=resolve_impl(cfg.impl), **cfg.sleep_settings))
     env.pop("threads")
     return {"package_version": package_version(),
             "methods": sorted(cfg.methods), "policy": policy, "cases": cases,

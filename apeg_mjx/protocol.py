@@ -65,6 +65,8 @@ class EvalConfig:
     impl: str = field("auto", "physics backend: c (MuJoCo C on host threads), jax (MJX), warp "
                       "(MJX-Warp), auto (c)", choices=IMPLS)
     threads: int = field(0, "CPU threads of the c backend (0 = all cores)")
+    sleep_tolerance: float = field(0.0, "island sleeping at this speed, m/s (c, or warp on a "
+                                   "CUDA device; EnvConfig.sleep); 0 = every body awake")
     noise_a: float = field(DEPTH_NOISE[0], "depth noise std at 0 m, m")
     noise_b: float = field(DEPTH_NOISE[1], "depth noise std growth, 1/m (std = a + b z^2)")
     record: str = field("", "write a rerun recording (.rrd) of chosen episodes to this file")
@@ -94,6 +96,10 @@ class EvalConfig:
         check_range("EvalConfig.max_geom_pairs", self.max_geom_pairs, 0, 4096)
         check_impl("EvalConfig.impl", self.impl)
         check_range("EvalConfig.threads", self.threads, 0, 4096)
+        check_range("EvalConfig.sleep_tolerance", self.sleep_tolerance, 0.0, 1.0)
+        if self.sleep_tolerance and self.impl == "jax":
+            raise ValueError("EvalConfig.sleep_tolerance needs impl c or warp, not jax: MJX-JAX "
+                             "steps every body")
         check_range("EvalConfig.time_limit", self.time_limit, 0.0, 1e7)
         check_range("EvalConfig.compile_workers", self.compile_workers, 0, 64)
         check_range("EvalConfig.batch_episodes", self.batch_episodes, 0, 1_000_000)
@@ -115,6 +121,12 @@ class EvalConfig:
         """Episodes run at once: ``batch_episodes``, or where 0 the default backend's."""
         return self.batch_episodes or AUTO_BATCH_EPISODES.get(jax.default_backend(),
                                                               AUTO_BATCH_EPISODES_ACCELERATOR)
+
+    @property
+    def sleep_settings(self) -> dict:
+        """``EnvConfig``'s island-sleeping fields for ``sleep_tolerance`` (none where 0)."""
+        return ({"sleep": True, "sleep_tolerance": self.sleep_tolerance}
+                if self.sleep_tolerance else {})
 
     @property
     def num_rounds(self) -> int:
@@ -208,7 +220,8 @@ class LevelRunner:
         self.batch_size = -(-min(episodes, cfg.max_batch) // n_dev) * n_dev
         loop_cfg, dsac_cfg = policy_configs(cfg.policy_path if "apeg" in cfg.methods else "")
         self.loop = ClosedLoop.build(world, scenes, EnvConfig(
-            impl=cfg.impl, threads=cfg.threads, warp_envs=self.batch_size), loop_cfg)
+            impl=cfg.impl, threads=cfg.threads, warp_envs=self.batch_size,
+            **cfg.sleep_settings), loop_cfg)
         self.agent = DSAC(dsac_cfg)
         self.scan = jnp.asarray(scan_views(np.asarray(self.loop.view_pos), self.loop.start_view))
         self.max_attempts = max(len(scenes[0].object_names) // 2, 1)

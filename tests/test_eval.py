@@ -225,6 +225,10 @@ def test_bad_flags_are_clear_errors(capsys, tmp_path):
     assert "no case files" in capsys.readouterr().err
     assert main(["--time-limit", "-1"]) == 2
     assert "EvalConfig.time_limit" in capsys.readouterr().err
+    assert main(["--impl", "jax", "--sleep-tolerance", "0.03"]) == 2
+    assert "EvalConfig.sleep_tolerance needs impl c or warp, not jax" in capsys.readouterr().err
+    assert main(["--sleep-tolerance", "2"]) == 2
+    assert "EvalConfig.sleep_tolerance" in capsys.readouterr().err
     bad = tmp_path / "policy.msgpack"
     bad.write_bytes(b"not a checkpoint")
     from apeg_mjx.protocol import load_policy

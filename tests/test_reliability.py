@@ -30,6 +30,11 @@ def test_eval_folder_of_another_configuration_is_refused(tmp_path, capsys, no_co
     assert "holds results of other settings (seed: 7 there, 8 now)" in err
     assert eval_cli.main(["--out", str(out), "--methods", "apeg", "--seed", "7"]) == 2
     assert "methods: ['fixed_view'] there, ['apeg'] now" in capsys.readouterr().err
+    # island sleeping changes the episodes: an awake folder refuses a sleeping run, by name
+    assert eval_cli.main(["--out", str(out), "--methods", "fixed_view", "--seed", "7",
+                          "--impl", "c", "--sleep-tolerance", "0.03"]) == 2
+    err = capsys.readouterr().err
+    assert "holds results of other settings" in err and "sleep" in err
     old = tmp_path / "old"
     old.mkdir()
     (old / "episodes.csv").write_text("level,round\n")
