@@ -65,8 +65,7 @@ class EvalConfig:
     impl: str = field("auto", "physics backend: c (MuJoCo C on host threads), jax (MJX), warp "
                       "(MJX-Warp), auto (c)", choices=IMPLS)
     threads: int = field(0, "CPU threads of the c backend (0 = all cores)")
-    sleep_tolerance: float = field(0.0, "island sleeping at this speed, m/s (c, or warp on a "
-                                   "CUDA device; EnvConfig.sleep); 0 = every body awake")
+    sleep_tolerance: float = field(0.0, "island sleeping below this speed, m/s (c; warp on CUDA)")
     noise_a: float = field(DEPTH_NOISE[0], "depth noise std at 0 m, m")
     noise_b: float = field(DEPTH_NOISE[1], "depth noise std growth, 1/m (std = a + b z^2)")
     record: str = field("", "write a rerun recording (.rrd) of chosen episodes to this file")
