@@ -98,6 +98,26 @@ def test_resume_gives_the_uninterrupted_result(straight, tmp_path):
     np.testing.assert_array_equal(carry.env.data.qpos, resumed.env.data.qpos)
 
 
+def test_a_resumed_sleeping_run_gives_the_uninterrupted_result(tmp_path):
+    """With island sleeping on c (train.sh's GPU runs) every physics call starts from reset
+    MuJoCo data, so a run resumed from its checkpoint still ends where an uninterrupted one does."""
+    from apeg_mjx.env import EnvConfig
+
+    env_cfg = EnvConfig(impl="c", sleep=True, sleep_tolerance=0.1)
+    straight_run, _, _ = run(TrainConfig(iterations=3, out=str(tmp_path / "a"), **TINY),
+                             env_cfg=env_cfg, progress=False)
+    run(TrainConfig(iterations=2, out=str(tmp_path / "b"), **TINY), env_cfg=env_cfg,
+        progress=False)
+    resumed, rows, _ = run(TrainConfig(iterations=3, out=str(tmp_path / "b"), resume=True, **TINY),
+                           env_cfg=env_cfg, progress=False)
+    assert [r["iteration"] for r in rows] == [1, 2, 3]
+    for a, b in zip(jax.tree_util.tree_leaves(straight_run.agent),
+                    jax.tree_util.tree_leaves(resumed.agent), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    np.testing.assert_array_equal(straight_run.env.data.qpos, resumed.env.data.qpos)
+    assert json.loads((tmp_path / "b" / "config.json").read_text())["env"]["sleep"] is True
+
+
 def test_a_resumed_run_reads_its_scene_bank_back_instead_of_settling(tmp_path, monkeypatch):
     """OUT/scenes/ holds the bank a new run settled; --resume (or a run of the same bank's
     settings) reads the same scenes back without settling; a file missing, another seed's

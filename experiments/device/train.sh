@@ -4,6 +4,9 @@
 # compilation come before), TRAIN_ENVS / TRAIN_SCENES / TRAIN_SEED the run (fixed over a chain).
 # A carried .trbank/scenes (the bank settled on another machine: train.bank_scenes of the same
 # seed, scenes and objects) saves the first call the settling (4.5 min on 16 cores).
+# TRAIN_SLEEP (default: island sleeping on c at 0.1, 2.1x the awake grasp rate at 30 objects on
+# an H200 host with outcomes equal on 0.976, experiments/README) is the run's physics; set it
+# to "" for the awake physics of the earlier chains.
 source experiments/device/setup.sh
 R=/tmp/trgpu; RESUME=""; [ -f $R/checkpoint.msgpack ] && RESUME="--resume"
 # A fresh machine continues an earlier session's run from its carried agent (agent.msgpack of
@@ -15,6 +18,6 @@ timeout ${TRAIN_S:-585} python -m apeg_mjx.train --num-envs ${TRAIN_ENVS:-128} -
   --updates-per-iteration 64 --batch-size 256 --replay-capacity 16384 --warmup-iterations 0 \
   --checkpoint-every 2 --eval-rounds 0 --impl c --all-candidates --cloud-radius 0.1 \
   --grasp-geometry --shape-features --no-encoder --feature-path 10 --seed ${TRAIN_SEED:-11} \
-  --time-limit ${TRAIN_LIMIT:-360} $RESUME --out $R 2>&1 | tee -a /tmp/train.log
+  --time-limit ${TRAIN_LIMIT:-360} ${TRAIN_SLEEP---sleep --sleep-tolerance 0.1} $RESUME --out $R 2>&1 | tee -a /tmp/train.log
 for f in metrics.jsonl config.json policy.msgpack agent.msgpack learning_curve.png; do
   [ -f $R/$f ] && cp $R/$f $OUT/; done; cp /tmp/train.log $OUT/train_gpu.log; ls -la $R
