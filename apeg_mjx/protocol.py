@@ -96,9 +96,6 @@ class EvalConfig:
         check_impl("EvalConfig.impl", self.impl)
         check_range("EvalConfig.threads", self.threads, 0, 4096)
         check_range("EvalConfig.sleep_tolerance", self.sleep_tolerance, 0.0, 1.0)
-        if self.sleep_tolerance and self.impl == "jax":
-            raise ValueError("EvalConfig.sleep_tolerance needs impl c or warp, not jax: MJX-JAX "
-                             "steps every body")
         check_range("EvalConfig.time_limit", self.time_limit, 0.0, 1e7)
         check_range("EvalConfig.compile_workers", self.compile_workers, 0, 64)
         check_range("EvalConfig.batch_episodes", self.batch_episodes, 0, 1_000_000)

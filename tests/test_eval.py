@@ -226,7 +226,7 @@ def test_bad_flags_are_clear_errors(capsys, tmp_path):
     assert main(["--time-limit", "-1"]) == 2
     assert "EvalConfig.time_limit" in capsys.readouterr().err
     assert main(["--impl", "jax", "--sleep-tolerance", "0.03"]) == 2
-    assert "EvalConfig.sleep_tolerance needs impl c or warp, not jax" in capsys.readouterr().err
+    assert "EnvConfig.sleep needs impl='c' or 'warp', not 'jax'" in capsys.readouterr().err
     assert main(["--sleep-tolerance", "2"]) == 2
     assert "EvalConfig.sleep_tolerance" in capsys.readouterr().err
     bad = tmp_path / "policy.msgpack"
