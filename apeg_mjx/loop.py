@@ -56,6 +56,10 @@ class LoopConfig:
     gain_rays: int = field(16, "rays per side of each candidate view's gain image")
     declutter_radius: float = field(0.08, "when no target gives a grasp, grasp the object with "
                                     "the most points within this distance of it, m")
+    propose_chunk: int = field(1024, "propose (perception, views, candidates) for at most this "
+                               "many envs at once, in turns over larger batches: bounds the "
+                               "memory of batches of thousands; the same proposals to float "
+                               "rounding; 0 = all envs at once")
 
     def __post_init__(self):
         check_choice("LoopConfig.nbv", self.nbv, NBV_MODES)
@@ -63,12 +67,41 @@ class LoopConfig:
         check_range("LoopConfig.cloud_radius", self.cloud_radius, 0.0, 0.4)
         check_range("LoopConfig.gain_rays", self.gain_rays, 2, 128)
         check_range("LoopConfig.declutter_radius", self.declutter_radius, 0.0, 0.4)
+        check_range("LoopConfig.propose_chunk", self.propose_chunk, 0, 1 << 20)
 
     @property
     def grasp_features(self) -> int:
         """Per-grasp scalars the policy sees (``grasp_feat``'s last axis)."""
         return (2 + len(GEOMETRY_FEATURES) * self.grasp_geometry
                 + len(SHAPE_FEATURES) * self.shape_features)
+
+
+def map_envs(fn, chunk: int):
+    """``jax.vmap(fn)`` over the leading (env) axis of every argument, computed in turns of at
+    most ``chunk`` envs (``jax.lax.map``) where the batch is larger: vmap's values (to float
+    rounding: XLA may sum a smaller batch in another order), with the peak memory of ``chunk``
+    envs' intermediates. Turn t takes envs t, t + T, t + 2T, ... of
+    the T turns, so an env axis split over devices in blocks is split evenly in every turn; a
+    batch that T does not divide is padded with copies of its last env, dropped afterwards.
+    ``chunk`` 0: all envs at once."""
+    batched = jax.vmap(fn)
+
+    def mapped(*args):
+        B = jax.tree_util.tree_leaves(args)[0].shape[0]
+        if chunk <= 0 or B <= chunk:
+            return batched(*args)
+        turns = -(-B // chunk)
+        per = -(-B // turns)
+
+        def split(x):
+            x = jnp.concatenate([x, jnp.repeat(x[-1:], per * turns - B, 0)])
+            return x.reshape(per, turns, *x.shape[1:]).swapaxes(0, 1)
+
+        out = jax.lax.map(lambda a: batched(*a), jax.tree_util.tree_map(split, args))
+        return jax.tree_util.tree_map(
+            lambda y: y.swapaxes(0, 1).reshape(per * turns, *y.shape[2:])[:B], out)
+
+    return mapped
 
 
 @struct.dataclass
@@ -114,6 +147,8 @@ class ClosedLoop:
         self.canonical = jnp.asarray(canonical_grasp_points())
         # Traced once and reused by every program that proposes (see GraspEnv.__init__).
         self.propose = jax.jit(self.propose)
+        # ``propose`` over a batch of envs (every argument with a leading env axis).
+        self.propose_envs = map_envs(self.propose, cfg.propose_chunk)
 
     @classmethod
     def build(cls, world: World, scenes, env_cfg: EnvConfig = EnvConfig(),

@@ -203,7 +203,7 @@ class LevelRunner:
     def __init__(self, scenes, cfg: EvalConfig, actor_params=None, mesh=None):
         from apeg_mjx.assets.ur5e_robotiq import CameraConfig
         from apeg_mjx.dsac.agent import DSAC
-        from apeg_mjx.loop import ClosedLoop
+        from apeg_mjx.loop import ClosedLoop, map_envs
         from apeg_mjx.world import build_world
 
         cam = CameraConfig(noise_a=cfg.noise_a, noise_b=cfg.noise_b)
@@ -220,6 +220,7 @@ class LevelRunner:
             **cfg.sleep_settings), loop_cfg)
         self.agent = DSAC(dsac_cfg)
         self.scan = jnp.asarray(scan_views(np.asarray(self.loop.view_pos), self.loop.start_view))
+        self._propose_envs = map_envs(self._propose, loop_cfg.propose_chunk)
         self.max_attempts = max(len(scenes[0].object_names) // 2, 1)
         self.actor = actor_params
         self.timing_cache = None  # set by prepare
@@ -319,13 +320,13 @@ class LevelRunner:
     def _start(self, rng, ids, cases, nbv, scan):
         keys = episode_keys(rng, ids)
         st = jax.vmap(self.loop.env.reset_to)(keys, cases)
-        return st, jax.vmap(self._propose)(st, keys, nbv, scan)
+        return st, self._propose_envs(st, keys, nbv, scan)
 
     def _cycle(self, actor, st, prop, rng, ids, nbv, use_policy, scan):
         obs = self.loop.policy_obs(prop)
         a = jnp.where(use_policy, self.agent.greedy(actor, obs), self.agent.most_confident(obs))
         nxt = jax.vmap(self.loop.env.step)(st, jax.vmap(self.loop.action)(prop, a))
-        return nxt, jax.vmap(self._propose)(nxt, episode_keys(rng, ids), nbv, scan), a
+        return nxt, self._propose_envs(nxt, episode_keys(rng, ids), nbv, scan), a
 
     def _grasp_one(self, actor, s, vol):
         """One env's grasp generation and policy logits, from its volumes ``vol``."""

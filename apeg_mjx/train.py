@@ -82,6 +82,11 @@ def _config_record(cfg: TrainConfig, dsac: DSACConfig, loop_cfg: LoopConfig,
             "env": dataclasses.asdict(env_cfg)}
 
 
+# Settings of how the work is split, not of what it computes (beyond float rounding): free to
+# change on --resume, and absent from the config.json of runs older than them.
+FREE_ON_RESUME = {("loop", "propose_chunk")}
+
+
 def _check_resume_config(out: pathlib.Path, record: dict) -> None:
     path = out / "config.json"
     if not path.exists():
@@ -92,6 +97,8 @@ def _check_resume_config(out: pathlib.Path, record: dict) -> None:
         raise ValueError(f"--resume: {path} is not readable JSON ({e})") from e
     for group, fields in record.items():
         for k, v in fields.items():
+            if (group, k) in FREE_ON_RESUME:
+                continue
             if k not in saved.get(group, {}):
                 raise ValueError(f"--resume: {path} has no setting {group}.{k}: the run was "
                                  "made by an older version of apeg-mjx, whose checkpoint this "

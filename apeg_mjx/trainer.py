@@ -221,7 +221,7 @@ class Trainer:
         self.agent = DSAC(dsac)
         env = self.loop.env
         self._step = jax.vmap(env.step)
-        self._propose = jax.vmap(self.loop.propose)
+        self._propose = self.loop.propose_envs
         # The carry is donated: the inputs the iteration reads (replay buffer, the env state it
         # uses) are written in place (0.05 of 1.04 GiB at 2 envs, bench_train); callers must
         # not reuse a carry they passed in.

@@ -6,7 +6,7 @@ start view, the confidence pick first; repeated where B is larger than their cou
 
 - grasp: ``vmap(env.step)`` (IK, kinematic moves with collision checks, approach, close, lift,
   hold, the move to the next view and its image) -> grasp attempts/s;
-- cycle: that grasp, then ``vmap(loop.propose)`` on its states (perception, next best view,
+- cycle: that grasp, then ``loop.propose_envs`` on its states (perception, next best view,
   candidates), two programs called in turn as the loop does -> cycles/s;
 
 for ``c`` (MuJoCo C, ``mujoco.batch.Batch``) at 1 thread and at every core (awake, and with
@@ -93,12 +93,12 @@ def time_backend(world, scenes, grasps, impl: str, threads: int, B: int, reps: i
     if compile_only:
         _, grasp_s = compiled(jax.jit(jax.vmap(env.step)), st, act_b)
         out_shape = jax.eval_shape(jax.vmap(env.step), st, act_b)
-        _, prop_s = compiled(jax.jit(jax.vmap(loop.propose)), out_shape, keys)
+        _, prop_s = compiled(jax.jit(loop.propose_envs), out_shape, keys)
         return {"impl": env.impl, "batch": B, "device": str(jax.devices()[0].device_kind),
                 "compile_s": {"reset": reset_s, "grasp": grasp_s, "propose": prop_s}}
     f_grasp, grasp_s = compiled(jax.jit(jax.vmap(env.step)), st, act_b)
     out = jax.block_until_ready(f_grasp(st, act_b))  # warm-up (Batch creation)
-    f_prop, prop_s = compiled(jax.jit(jax.vmap(loop.propose)), out, keys)
+    f_prop, prop_s = compiled(jax.jit(loop.propose_envs), out, keys)
     jax.block_until_ready(f_prop(out, keys))
     h0 = getattr(env.physics, "host_seconds", None)
     s0 = getattr(env.physics, "host_steps", None)

@@ -1,5 +1,6 @@
 """The closed loop's multi-view baseline (``ClosedLoop.propose_scan``): its fused observation
-is as noisy as any other, so an unchanged scene (after an infeasible pick) is seen anew."""
+is as noisy as any other, so an unchanged scene (after an infeasible pick) is seen anew; the
+policy's cloud; proposals for large batches in turns (``map_envs``)."""
 
 import jax
 import jax.numpy as jnp
@@ -75,3 +76,30 @@ def test_cloud_radius_adds_the_surroundings_of_the_region_and_nothing_farther():
     np.testing.assert_array_equal(feat[:, 0], b.width[b.mask])
     np.testing.assert_array_equal(feat[:, -1], b.score[b.mask])
     assert np.all(feat[:, 4] > 0) and np.all(np.abs(feat[:, 1]) <= 1)
+
+
+def test_envs_mapped_in_turns_give_vmaps_values_with_a_smaller_peak():
+    """``map_envs``: 7 envs in turns of at most 3 (padded to 9, strided over the batch) give
+    what ``vmap`` and a loop of numpy give, env for env, with about 3 envs' intermediates."""
+    from apeg_mjx.loop import map_envs
+
+    w = np.random.default_rng(0).normal(size=(64, 4096)).astype(np.float32)
+
+    def one(x, k):  # a (64, 4096) intermediate per env, sorted: XLA keeps it whole
+        h = jnp.sort(jnp.tanh(x["a"][:, None] * jnp.asarray(w)), axis=1)
+        return {"sum": h[:, -8:].sum(1) * x["b"], "draw": jax.random.uniform(k)}
+
+    rng = np.random.default_rng(1)
+    x = {"a": rng.normal(size=(7, 64)).astype(np.float32),
+         "b": rng.normal(size=(7,)).astype(np.float32)}
+    keys = jax.random.split(jax.random.PRNGKey(0), 7)
+    turns, whole = jax.jit(map_envs(one, 3)), jax.jit(jax.vmap(one))
+    a, b = jax.device_get(turns(x, keys)), jax.device_get(whole(x, keys))
+    np.testing.assert_allclose(a["sum"], b["sum"], rtol=1e-6)
+    np.testing.assert_array_equal(a["draw"], b["draw"])
+    ref = np.sort(np.tanh(x["a"][:, :, None] * w), 2)[:, :, -8:].sum(2) * x["b"][:, None]
+    np.testing.assert_allclose(a["sum"], ref, rtol=1e-4, atol=1e-3)
+    assert jax.tree.map(np.shape, map_envs(one, 0)(x, keys)) == jax.tree.map(np.shape, b)
+    peak = [f.lower(x, keys).compile().memory_analysis().temp_size_in_bytes
+            for f in (turns, whole)]
+    assert peak[0] < 0.6 * peak[1], peak  # 3 (of 7) envs' 1 MB intermediates at a time

@@ -113,6 +113,11 @@ def test_train_resume_of_missing_or_garbage_checkpoint_fails_before_the_compile(
     (out / train_cli.CHECKPOINT).write_bytes(b"\x00garbage")
     assert train_cli.main(["--out", str(out), "--resume"]) == 2
     assert "is not a readable checkpoint" in capsys.readouterr().err
+    # How the work is split may change on resume, and be absent from an older run's config.
+    del rec["loop"]["propose_chunk"]
+    (out / "config.json").write_text(json.dumps(rec))
+    assert train_cli.main(["--out", str(out), "--resume", "--propose-chunk", "8"]) == 2
+    assert "is not a readable checkpoint" in capsys.readouterr().err
     del rec["loop"]["declutter_radius"]  # a config of an older version
     (out / "config.json").write_text(json.dumps(rec))
     assert train_cli.main(["--out", str(out), "--resume"]) == 2
