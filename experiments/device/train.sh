@@ -9,9 +9,11 @@
 # to "" for the awake physics of the earlier chains.
 source experiments/device/setup.sh
 R=/tmp/trgpu; RESUME=""; [ -f $R/checkpoint.msgpack ] && RESUME="--resume"
-# A fresh machine continues an earlier session's run from its carried agent (agent.msgpack of
-# $OUT, kept in the git-excluded .tragent/), on a fresh replay (the same seed: the carried bank).
-[ -z "$RESUME" ] && [ -f .tragent/agent.msgpack ] && RESUME="--init-agent .tragent/agent.msgpack"
+# A fresh machine continues the chain from its last agent, committed (agent.msgpack of $OUT,
+# 3.4 KB) in experiments/results/train_chain/ after every session that trained, or TRAIN_AGENT;
+# on a fresh replay (the same seed: the carried bank).
+A=${TRAIN_AGENT:-experiments/results/train_chain/agent.msgpack}
+[ -z "$RESUME" ] && [ -f $A ] && RESUME="--init-agent $A"
 [ -d .trbank/scenes ] && [ ! -d $R/scenes ] && mkdir -p $R && cp -r .trbank/scenes $R/
 timeout ${TRAIN_S:-585} python -m apeg_mjx.train --num-envs ${TRAIN_ENVS:-128} --objects 30 \
   --clutter severe --scenes ${TRAIN_SCENES:-96} --eval-scenes 1 --iterations 1000 \
