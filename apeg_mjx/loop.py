@@ -80,10 +80,10 @@ def map_envs(fn, chunk: int):
     """``jax.vmap(fn)`` over the leading (env) axis of every argument, computed in turns of at
     most ``chunk`` envs (``jax.lax.map``) where the batch is larger: vmap's values (to float
     rounding: XLA may sum a smaller batch in another order), with the peak memory of ``chunk``
-    envs' intermediates. Turn t takes envs t, t + T, t + 2T, ... of
-    the T turns, so an env axis split over devices in blocks is split evenly in every turn; a
-    batch that T does not divide is padded with copies of its last env, dropped afterwards.
-    ``chunk`` 0: all envs at once."""
+    envs' intermediates. Of T turns, turn t takes envs t, t + T, t + 2T, ...: every turn spans
+    the whole batch, so where the env axis is split over devices in blocks each device holds a
+    share of every turn. A batch that T does not divide is padded with copies of its last env,
+    dropped afterwards. ``chunk`` 0: all envs at once."""
     batched = jax.vmap(fn)
 
     def mapped(*args):
