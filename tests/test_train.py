@@ -86,16 +86,23 @@ def test_training_draws_eval_depth_noise_by_default(straight):
     assert 0.7 < np.std(diff) / np.sqrt(np.mean(expected ** 2)) < 1.3
 
 
-def test_resume_gives_the_uninterrupted_result(straight, tmp_path):
-    out, carry, _, _ = straight
-    run(TrainConfig(iterations=2, out=str(tmp_path), **TINY), progress=False)
-    resumed, rows, _ = run(TrainConfig(iterations=3, out=str(tmp_path), resume=True, **TINY),
-                        progress=False)
+def assert_resumed_run_ends_as(carry, out, **run_kw):
+    """Two iterations into ``out``, then ``--resume`` to three: the metrics hold every
+    iteration once, and the agent and the env states end bit for bit as ``carry`` (three
+    iterations straight)."""
+    run(TrainConfig(iterations=2, out=str(out), **TINY), progress=False, **run_kw)
+    resumed, rows, _ = run(TrainConfig(iterations=3, out=str(out), resume=True, **TINY),
+                           progress=False, **run_kw)
     assert [r["iteration"] for r in rows] == [1, 2, 3]
-    same = jax.tree_util.tree_map(lambda a, b: bool(np.array_equal(np.asarray(a), np.asarray(b))),
-                                  carry.agent, resumed.agent)
-    assert all(jax.tree_util.tree_leaves(same))
+    assert jax.tree_util.tree_structure(carry.agent) == jax.tree_util.tree_structure(resumed.agent)
+    for a, b in zip(jax.tree_util.tree_leaves(carry.agent),
+                    jax.tree_util.tree_leaves(resumed.agent), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     np.testing.assert_array_equal(carry.env.data.qpos, resumed.env.data.qpos)
+
+
+def test_resume_gives_the_uninterrupted_result(straight, tmp_path):
+    assert_resumed_run_ends_as(straight[1], tmp_path)
 
 
 def test_a_resumed_sleeping_run_gives_the_uninterrupted_result(tmp_path):
@@ -106,15 +113,7 @@ def test_a_resumed_sleeping_run_gives_the_uninterrupted_result(tmp_path):
     env_cfg = EnvConfig(impl="c", sleep=True, sleep_tolerance=0.1)
     straight_run, _, _ = run(TrainConfig(iterations=3, out=str(tmp_path / "a"), **TINY),
                              env_cfg=env_cfg, progress=False)
-    run(TrainConfig(iterations=2, out=str(tmp_path / "b"), **TINY), env_cfg=env_cfg,
-        progress=False)
-    resumed, rows, _ = run(TrainConfig(iterations=3, out=str(tmp_path / "b"), resume=True, **TINY),
-                           env_cfg=env_cfg, progress=False)
-    assert [r["iteration"] for r in rows] == [1, 2, 3]
-    for a, b in zip(jax.tree_util.tree_leaves(straight_run.agent),
-                    jax.tree_util.tree_leaves(resumed.agent), strict=True):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    np.testing.assert_array_equal(straight_run.env.data.qpos, resumed.env.data.qpos)
+    assert_resumed_run_ends_as(straight_run, tmp_path / "b", env_cfg=env_cfg)
     assert json.loads((tmp_path / "b" / "config.json").read_text())["env"]["sleep"] is True
 
 
