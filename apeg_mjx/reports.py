@@ -187,7 +187,7 @@ def learning_curve(path: pathlib.Path, rows: list[dict]) -> None:
     ax[2].plot(it, [r["alpha"] for r in rows], label="alpha")
     ax[2].set_xlabel("iteration")
     ax[2].legend(fontsize=7)
-    for k in ("entropy", "q_spread", "q_chosen", "replay_positive",
+    for k in ("entropy", "kl_prior", "q_spread", "q_chosen", "replay_positive",
               "confidence_agreement"):  # trainer's diagnostics
         ax[3].plot(it, [r.get(k, np.nan) for r in rows], label=k)
     ax[3].set_xlabel("iteration")

@@ -365,7 +365,7 @@ class Trainer:
             return self.agent.update(st, batch)
 
         zeros = {k: jnp.zeros(()) for k in ("critic_loss", "actor_loss", "alpha_loss", "alpha",
-                                            "entropy")}
+                                            "entropy", "kl_prior")}
 
         def run_updates(st):
             keys = jax.random.split(r_upd, cfg.updates_per_iteration)

@@ -16,7 +16,10 @@ instruction's target) is known. From those outcomes, per start state:
   argmax of its twin critics' min(Q1, Q2), and ``soft``, the argmax of prior logits + Q / alpha
   (the policy SAC's actor is fitted toward, ``dsac.losses``), which tell whether a gap between
   the actor's pick and the oracle's is the critics' or the actor's fit to them;
-  ``--soft-alpha`` adds that soft policy's argmax at other temperatures.
+  ``--soft-alpha`` adds that soft policy's argmax at other temperatures. Each of these
+  policies' KL to the prior (``kl_prior``, nats, mean over the starts, with the
+  ``target_entropy_ratio`` that would hold it there, 1 - KL / log K) says what temperature
+  target lets the actor pick as it does.
 
 The first decision by default; ``--decision D`` measures the D-th instead, at the states where
 eval's ``--after-method`` episodes make it (their first D - 1 cycles run as eval runs them;
@@ -51,6 +54,7 @@ from rich.table import Table
 from apeg_mjx import reports
 from apeg_mjx.cases import DEFAULT_CASES, load_cases
 from apeg_mjx.checkpoint import load_tree
+from apeg_mjx.dsac import losses
 from apeg_mjx.dsac.agent import OBS_KEYS
 from apeg_mjx.env import FAILURE, INFEASIBLE, SUCCESS
 from apeg_mjx.io_utils import atomic_write_text
@@ -316,6 +320,20 @@ def critic_values(runner: LevelRunner, critic, alpha: float, prop, alphas=()) ->
                                                        for a in alphas}
 
 
+def kl_to_prior_of(runner: LevelRunner, prop, scores: dict) -> dict:
+    """Per policy softmax(scores[name]) over each start's valid candidates: its mean KL to
+    the agent's prior (nats) and the ``DSACConfig.target_entropy_ratio`` that holds that KL,
+    1 - mean KL / mean log K (``dsac.losses.temperature_loss``)."""
+    obs = runner.loop.policy_obs(prop)
+    prior, mask = jax.jit(runner.agent.prior_logits)(obs), obs["mask"]
+    log_k = float(jnp.mean(jnp.log(jnp.maximum(jnp.sum(mask, axis=-1), 1))))
+    out = {}
+    for name, v in scores.items():
+        kl = float(jnp.mean(losses.kl_to_prior(jnp.asarray(v, jnp.float32), mask, prior)))
+        out[name] = {"kl": kl, "ratio": 1.0 - kl / log_k if log_k > 0 else float("nan")}
+    return out
+
+
 def ranking_pairs(values, good, valid):
     """Per start (N,): the pairs of a valid candidate with ``good`` outcome and one without,
     and how many of them the values order right (ties half)."""
@@ -522,6 +540,8 @@ def main(argv=None):
         res = score(level, rnd, case, prop, pol, conf, logits, state, cand, outcome, target,
                     values)
         valid = np.asarray(prop.mask)
+        policies = {n: v for n, v in (values or {}).items() if n != "critic"}  # Q: no policy
+        res["kl_prior"] = kl_to_prior_of(runner, prop, {"policy": logits, **policies})
         res["after_pick"] = ranking_after_pick(
             pol, state, cand, outcome, valid,
             {"policy": logits, "confidence": np.asarray(prop.score), **(values or {})})
@@ -572,6 +592,8 @@ def main(argv=None):
                      f"[{dn['TSR'][1]:+.3f}, {dn['TSR'][2]:+.3f}], lift {dn['GSR'][0]:+.3f} "
                      f"[{dn['GSR'][1]:+.3f}, {dn['GSR'][2]:+.3f}]; ranking AUC lift "
                      f"{auc[n + '_lift']:.2f}, target {auc[n + '_target']:.2f}")
+        line += f"\n{level}: KL to the prior (nats; the target_entropy_ratio that holds it): " + \
+            ", ".join(f"{n} {k['kl']:.2f} ({k['ratio']:.2f})" for n, k in res["kl_prior"].items())
         console.print(line)
         rank = Table(title=f"{level}: each candidate's outcome by its confidence rank")
         for c in ("rank", "grasps", "target lifted", "any lifted", "infeasible"):

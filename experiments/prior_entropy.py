@@ -1,9 +1,9 @@
 """How peaked the actor's confidence prior is on training proposals: entropy of softmax(w * c)
 over each env's real candidates (c the generator's confidence), against the weight w.
 
-The temperature of discrete SAC pulls the policy's entropy toward ``target_entropy_ratio`` x
-log K; this shows which weight gives an untrained actor (logits = w * c) which share of log K,
-so the two settings can be chosen together.
+SAC is regularised toward this prior and an untrained actor is it (logits = w * c); this
+shows how sharp it is for each weight: which share of log K its entropy is, and how much of
+the probability its most confident candidate gets.
 
     python experiments/prior_entropy.py --objects 20 --clutter moderate
 

@@ -74,6 +74,38 @@ def test_losses_match_numpy_reference():
                                np.mean(a_p), rtol=1e-5)
 
 
+def test_temperature_holds_the_policys_kl_to_the_prior():
+    """d loss / d log_alpha = (1 - ratio) log K - KL(pi || pi_0), the KL summed in numpy: at the
+    prior itself alpha falls (the policy may leave it), far from it alpha rises. A plain entropy
+    target (the uniform prior's rule) beside a prior sharper than the target raises alpha at the
+    prior too, so nothing but the prior is its fixed point."""
+    rng = np.random.default_rng(3)
+    B, K, ratio = 5, 7, 0.8
+    mask = np.asarray(rng.random((B, K)) < 0.8)
+    mask[:, :2] = True
+    j = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    jm = jnp.asarray(mask)
+    prior = 10.0 * rng.random((B, K))  # sharp: the prior's entropy below ratio log K
+    grad = jax.grad(losses.temperature_loss)
+    for logits in (prior, rng.normal(size=(B, K)), 30.0 * rng.normal(size=(B, K))):
+        kl = []
+        for b in range(B):
+            m = mask[b]
+            lp, lp0 = _np_log_softmax(logits[b], m), _np_log_softmax(prior[b], m)
+            kl.append(sum(np.exp(lp[k]) * (lp[k] - lp0[k]) for k in range(K) if m[k]))
+        kl = np.array(kl)
+        np.testing.assert_allclose(losses.kl_to_prior(j(logits), jm, j(prior)), kl, atol=1e-5)
+        expect = np.mean((1 - ratio) * np.log(mask.sum(1)) - kl)
+        np.testing.assert_allclose(grad(j(np.log(0.3)), j(logits), jm, ratio, j(prior)), expect,
+                                   rtol=1e-4, atol=1e-6)
+    assert float(grad(j(0.0), j(prior), jm, ratio, j(prior))) > 0  # at the prior: alpha falls
+    far = 30.0 * rng.normal(size=(B, K))
+    assert float(grad(j(0.0), j(far), jm, ratio, j(prior))) < 0  # far from it: alpha rises
+    h_prior = float(jnp.mean(losses.entropy(j(prior), jm)))
+    assert h_prior < ratio * float(np.mean(np.log(mask.sum(1))))
+    assert float(grad(j(0.0), j(prior), jm, ratio)) < 0  # entropy target: alpha rises at the prior
+
+
 def test_actor_optimum_is_the_prior_times_exp_q_over_alpha():
     """The actor loss is stationary at pi ~ pi_0 exp(Q / alpha): with a critic that cannot tell
     candidates apart (equal Q) that is the prior itself, not the uniform policy; without a prior
@@ -143,16 +175,37 @@ def test_untrained_actor_is_the_confidence_pick():
     assert not bool(jnp.any(greedy == 0))  # the masked candidate
 
 
+def test_temperature_steps_by_its_own_rate_toward_the_kl_budget():
+    """Adam's first step moves log alpha by its learning rate against the gradient's sign: a
+    fresh actor is the prior (KL 0), so alpha falls by ``alpha_learning_rate`` where the budget
+    (1 - ratio) log K is positive and rises by it where the budget is 0 (ratio 1)."""
+    from apeg_mjx.dsac.agent import DSAC, DSACConfig
+    from apeg_mjx.dsac.networks import canonical_grasp_points
+
+    obs, p = _bandit_batch(jax.random.PRNGKey(5), 32, 6, jnp.asarray(canonical_grasp_points()))
+    batch = {"obs": obs, "next_obs": obs, "action": jnp.zeros(32, jnp.int32),
+             "reward": jnp.where(p[:, 0] > 0.5, 10.0, -1.0), "done": jnp.ones(32)}
+    for ratio, sign in ((0.5, -1.0), (1.0, 1.0)):
+        agent = DSAC(DSACConfig(encoder=False, feature_path=10.0, target_entropy_ratio=ratio,
+                                alpha_learning_rate=0.01))
+        st = agent.init(jax.random.PRNGKey(0), jax.tree_util.tree_map(lambda x: x[0], obs))
+        new, info = jax.jit(agent.update)(st, batch)
+        np.testing.assert_allclose(float(new.log_alpha - st.log_alpha), sign * 0.01, rtol=0.01)
+        assert 0.0 <= float(info["kl_prior"]) < 0.05  # one actor step from the prior
+
+
 @pytest.mark.slow
 def test_policy_learns_the_best_candidate_of_a_bandit():
     """The policy finds the best grasp where the generator's confidence points at the worst one
-    (so the confidence prior's head start must be unlearned)."""
+    (so the confidence prior's head start must be unlearned). That policy is about 3 nats from
+    the prior, further than the default KL budget, so the temperature gets its widest one
+    (ratio 0: log K)."""
     from apeg_mjx.dsac.agent import DSAC, DSACConfig
     from apeg_mjx.dsac.networks import canonical_grasp_points
 
     B, K = 64, 6
     canonical = jnp.asarray(canonical_grasp_points())
-    agent = DSAC(DSACConfig(gamma=0.0, learning_rate=1e-3))
+    agent = DSAC(DSACConfig(gamma=0.0, learning_rate=1e-3, target_entropy_ratio=0.0))
     rng = jax.random.PRNGKey(0)
     obs, _ = _bandit_batch(rng, 1, K, canonical)
     st = agent.init(rng, jax.tree_util.tree_map(lambda x: x[0], obs))
@@ -167,7 +220,7 @@ def test_policy_learns_the_best_candidate_of_a_bandit():
                  "reward": jnp.where(success, 10.0, -1.0), "done": jnp.ones(B)}
         return agent.update(st, batch)
 
-    for k in range(120):  # the greedy pick is the best one after 100 (CPU, seed 0)
+    for k in range(160):  # the greedy pick is the best one after 160 (CPU, seed 0)
         st, info = train_step(st, jax.random.fold_in(rng, k))
     assert np.isfinite(float(info["critic_loss"]))
     test_obs, p = _bandit_batch(jax.random.PRNGKey(99), 256, K, canonical)

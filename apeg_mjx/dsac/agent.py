@@ -26,11 +26,15 @@ OBS_KEYS = ("cloud", "cloud_mask", "grasp_pts", "grasp_feat", "mask")
 @dataclasses.dataclass(frozen=True)
 class DSACConfig:
     gamma: float = field(0.9, "discount per grasp-observe cycle")
-    learning_rate: float = field(3e-4, "Adam step size (actor, critics, temperature)")
+    learning_rate: float = field(3e-4, "Adam step size of the actor and critics")
+    alpha_learning_rate: float = field(3e-3, "Adam step size of log alpha: with a steady "
+                                       "gradient alpha changes by about this share an update")
     tau: float = field(0.005, "Polyak rate of the target critics")
     init_alpha: float = field(0.1, "initial temperature")
-    target_entropy_ratio: float = field(0.8, "the temperature's entropy target, as a share of "
-                                        "log K (K a state's real candidates)")
+    target_entropy_ratio: float = field(0.5, "the temperature's target for the policy's "
+                                        "entropy relative to the prior, as a share of log K "
+                                        "(K a state's real candidates): KL(pi || pi_0) held at "
+                                        "(1 - ratio) log K")
     confidence_prior: float = field(10.0, "the prior policy softmax(w x confidence) that SAC "
                                     "regularises toward, and the actor's starting point "
                                     "(0: uniform, the paper's entropy bonus)")
@@ -43,6 +47,7 @@ class DSACConfig:
     def __post_init__(self):
         check_range("DSACConfig.gamma", self.gamma, 0.0, 1.0)
         check_range("DSACConfig.learning_rate", self.learning_rate, 1e-6, 1.0)
+        check_range("DSACConfig.alpha_learning_rate", self.alpha_learning_rate, 1e-6, 1.0)
         check_range("DSACConfig.tau", self.tau, 0.0, 1.0)
         check_range("DSACConfig.init_alpha", self.init_alpha, 1e-4, 10.0)
         check_range("DSACConfig.target_entropy_ratio", self.target_entropy_ratio, 0.0, 1.0)
@@ -78,6 +83,7 @@ class DSAC:
                                   feature_path=cfg.feature_path, encoder=cfg.encoder)
         self.critic_net = TwinQ(feature_path=cfg.feature_path, encoder=cfg.encoder)
         self.opt = optax.adam(cfg.learning_rate)
+        self.alpha_opt = optax.adam(cfg.alpha_learning_rate)
 
     def prior_logits(self, obs):
         """The prior policy's logits (B, K): ``confidence_prior`` x the generator's confidence."""
@@ -97,7 +103,8 @@ class DSAC:
         critic = self.critic_net.init(rc, *example)
         log_alpha = jnp.log(jnp.asarray(self.cfg.init_alpha, jnp.float32))
         return AgentState(actor, critic, critic, log_alpha, self.opt.init(actor),
-                          self.opt.init(critic), self.opt.init(log_alpha), jnp.zeros((), jnp.int32))
+                          self.opt.init(critic), self.alpha_opt.init(log_alpha),
+                          jnp.zeros((), jnp.int32))
 
     def update(self, st: AgentState, batch) -> tuple[AgentState, dict]:
         """One gradient step of critics, actor and temperature, then Polyak targets."""
@@ -134,13 +141,15 @@ class DSAC:
         actor = optax.apply_updates(st.actor, upd)
         logits = self.logits(actor, obs)
         t_loss, t_grad = jax.value_and_grad(losses.temperature_loss)(
-            st.log_alpha, logits, obs["mask"], cfg.target_entropy_ratio)
-        upd, alpha_opt = self.opt.update(t_grad, st.alpha_opt, st.log_alpha)
+            st.log_alpha, logits, obs["mask"], cfg.target_entropy_ratio, self.prior_logits(obs))
+        upd, alpha_opt = self.alpha_opt.update(t_grad, st.alpha_opt, st.log_alpha)
         log_alpha = optax.apply_updates(st.log_alpha, upd)
         target = optax.incremental_update(critic, st.target_critic, cfg.tau)
         info = {"critic_loss": c_loss, "actor_loss": a_loss, "alpha_loss": t_loss,
                 "alpha": jnp.exp(log_alpha),
-                "entropy": jnp.mean(losses.entropy(logits, obs["mask"]))}
+                "entropy": jnp.mean(losses.entropy(logits, obs["mask"])),
+                "kl_prior": jnp.mean(losses.kl_to_prior(logits, obs["mask"],
+                                                        self.prior_logits(obs)))}
         return AgentState(actor, critic, target, log_alpha, actor_opt, critic_opt, alpha_opt,
                           st.step + 1), info
 

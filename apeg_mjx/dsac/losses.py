@@ -14,9 +14,11 @@ stands; where it can, its values decide.
 - critic: sum_i mean_B (Q_i(s, a) - (r + gamma (1 - done) V(s')))^2; with every candidate's
   outcome known (``critic_loss``'s ``others``), also the candidates not taken
 - actor: mean_B sum_a pi(a|s) [alpha (log pi(a|s) - r(s, a)) - min(Q1, Q2)(s, a)]
-- temperature: mean_B sum_a pi(a|s) [-log_alpha (log pi(a|s) + H_target)], gradient on log_alpha
-  (the usual parametrisation of alpha = exp(log_alpha)); H_target = -c log(1 / K) (the paper's
-  c = 0.98; the agent's is ``DSACConfig.target_entropy_ratio``).
+- temperature: mean_B sum_a pi(a|s) [-log_alpha (log pi(a|s) - r(s, a) + H_target)], gradient on
+  log_alpha (the usual parametrisation of alpha = exp(log_alpha)); H_target = -c log(1 / K) (the
+  paper's c = 0.98; the agent's is ``DSACConfig.target_entropy_ratio``). It holds the policy's
+  entropy relative to the prior, log K - KL(pi || pi_0), at H_target, i.e. KL(pi || pi_0) at
+  (1 - c) log K; with the uniform prior that is the paper's entropy target exactly.
 """
 
 from __future__ import annotations
@@ -89,11 +91,25 @@ def actor_loss(logits, q1, q2, mask, alpha, prior_logits=None):
     return jnp.mean(jnp.sum(p * (alpha * (logp - r) - q), axis=-1))
 
 
-def temperature_loss(log_alpha, logits, mask, ratio=TARGET_ENTROPY_SCALE):
-    """Loss on log_alpha; H_target from each state's own number of real candidates."""
+def temperature_loss(log_alpha, logits, mask, ratio=TARGET_ENTROPY_SCALE, prior_logits=None):
+    """Loss on log_alpha; H_target from each state's own number of real candidates. Its
+    gradient is (log K - KL(pi || pi_0)) - H_target: alpha rises while the policy is further from
+    the prior than (1 - ratio) log K nats and falls while it is closer. (A plain entropy target
+    beside a prior regulariser has the prior as its fixed point: where the policy is sharper
+    than the target, alpha rises, which pulls the policy back to the prior, never to the
+    target's entropy.)"""
     p, logp = _probs_and_logs(jax.lax.stop_gradient(logits), mask)
+    r = prior_relative(prior_logits, mask)
     h_target = target_entropy(jnp.sum(mask, axis=-1), ratio)
-    return jnp.mean(jnp.sum(p * (-log_alpha * (logp + h_target[:, None])), axis=-1))
+    return jnp.mean(jnp.sum(p * (-log_alpha * (logp - r + h_target[:, None])), axis=-1))
+
+
+def kl_to_prior(logits, mask, prior_logits=None):
+    """KL(pi || pi_0) per state (B,), nats, over the real candidates; what the temperature
+    holds at (1 - ratio) log K."""
+    p, logp = _probs_and_logs(logits, mask)
+    k = jnp.maximum(jnp.sum(mask, axis=-1).astype(jnp.float32), 1.0)
+    return jnp.sum(p * (logp - prior_relative(prior_logits, mask)), axis=-1) + jnp.log(k)
 
 
 def entropy(logits, mask):
