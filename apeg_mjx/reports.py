@@ -184,9 +184,11 @@ def learning_curve(path: pathlib.Path, rows: list[dict]) -> None:
     ax[1].set_xlabel("iteration")
     for k in ("critic_loss", "actor_loss"):
         ax[2].plot(it, [r[k] for r in rows], label=k)
-    ax[2].plot(it, [r["alpha"] for r in rows], label="alpha")
     ax[2].set_xlabel("iteration")
-    ax[2].legend(fontsize=7)
+    ax[2].legend(fontsize=7, loc="upper left")
+    temperature = ax[2].twinx()  # alpha is about 0.1, the losses tens
+    temperature.plot(it, [r["alpha"] for r in rows], color="tab:green", label="alpha (right)")
+    temperature.legend(fontsize=7, loc="upper right")
     for k in ("entropy", "kl_prior", "q_spread", "q_chosen", "replay_positive",
               "confidence_agreement"):  # trainer's diagnostics
         ax[3].plot(it, [r.get(k, np.nan) for r in rows], label=k)

@@ -31,7 +31,7 @@ class DSACConfig:
                                        "gradient alpha changes by about this share an update")
     tau: float = field(0.005, "Polyak rate of the target critics")
     init_alpha: float = field(0.1, "initial temperature")
-    target_entropy_ratio: float = field(0.5, "the temperature's target for the policy's "
+    target_entropy_ratio: float = field(0.8, "the temperature's target for the policy's "
                                         "entropy relative to the prior, as a share of log K "
                                         "(K a state's real candidates): KL(pi || pi_0) held at "
                                         "(1 - ratio) log K")
