@@ -7,7 +7,7 @@
 # preallocation) and four of the host's cores (the last four: later calls' timings keep the rest); its log is /tmp/jax_bg.log, shown by setup.sh at every call.
 # XLA autotunes on the GPU while it compiles (MJX-JAX at batch 1 024 asked for 53.8 GiB), so the
 # calls while it compiles must not hold the GPU's memory: c rows, not warp rows (a JAX process
-# preallocates 75 % of it; session 44's background compile ran out of memory beside them).
+# preallocates 75 % of it, and the background compile runs out of memory beside one).
 source experiments/device/setup.sh
 timeout ${BENCH_S:-540} python experiments/bench_backends.py \
   ${BENCH_ARGS:---levels moderate severe --c 1:32 0:1024 --jax-batch 256 --reps 2} \
