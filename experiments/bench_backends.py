@@ -147,6 +147,8 @@ def main(argv=None):
                    help="MJX-Warp batch sizes (where warp imports)")
     p.add_argument("--warp-sleep", type=float, nargs="*", default=[], metavar="TOLERANCE",
                    help="also each warp batch with island sleeping at these sleep tolerances")
+    p.add_argument("--warp-sleep-only", action="store_true",
+                   help="warp rows only at the --warp-sleep tolerances (no awake warp row)")
     p.add_argument("--c-sleep", type=float, nargs="*", default=[], metavar="TOLERANCE",
                    help="also each c run with island sleeping at these sleep tolerances")
     p.add_argument("--per-case", type=int, default=40, help="fixed grasps per case (at most)")
@@ -155,6 +157,8 @@ def main(argv=None):
     p.add_argument("--compile-only", action="store_true",
                    help="compile each row's programs (into the persistent cache), time nothing")
     args = p.parse_args(argv)
+    if args.warp_sleep_only and not args.warp_sleep:
+        p.error("--warp-sleep-only needs --warp-sleep TOLERANCE ...")
     from apeg_mjx.cases import load_cases
 
     console.print(f"jax {jax.__version__} {jax.devices()}, mujoco {mujoco.__version__}, "
@@ -169,7 +173,8 @@ def main(argv=None):
         runs = [("c", int(t) or default_threads(), int(B), tol)
                 for t, B in (r.split(":") for r in args.c) for tol in [0.0, *args.c_sleep]]
         runs += [("jax", None, B, 0.0) for B in args.jax_batch]
-        runs += [("warp", None, B, tol) for B in args.warp_batch for tol in [0.0, *args.warp_sleep]]
+        warp_tols = args.warp_sleep if args.warp_sleep_only else [0.0, *args.warp_sleep]
+        runs += [("warp", None, B, tol) for B in args.warp_batch for tol in warp_tols]
         runs = [r for r in runs if (level, *r) not in {key(q) for q in rows}]
         if not runs:
             continue
