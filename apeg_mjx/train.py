@@ -50,7 +50,15 @@ from apeg_mjx.loop import LoopConfig
 from apeg_mjx.metrics import paired_difference, write_episodes
 from apeg_mjx.reports import console, fmt_difference, fmt_mean_std, learning_curve
 from apeg_mjx.sharding import DistConfig, agreed, initialize, is_main_process, make_mesh, to_host
-from apeg_mjx.trainer import TRAIN, Carry, TrainConfig, Trainer, make_scenes, scene_seeds
+from apeg_mjx.trainer import (
+    TRAIN,
+    Carry,
+    TrainConfig,
+    Trainer,
+    make_scenes,
+    object_set_names,
+    scene_seeds,
+)
 
 CHECKPOINT, POLICY, METRICS, CURVE = ("checkpoint.msgpack", "policy.msgpack", "metrics.jsonl",
                                       "learning_curve.png")
@@ -168,9 +176,11 @@ def bank_scenes(cfg: TrainConfig, log=print) -> list:
         try:
             scenes = load_cases(folder)
             made = [json.loads(sc.settings) for sc in scenes]
+            names = object_set_names(cfg)
             if len(scenes) == want and all(
                     m.get("seed") in seeds and m.get("objects") == cfg.objects
-                    and m.get("clutter") == cfg.clutter for m in made):
+                    and m.get("clutter") == cfg.clutter for m in made) and (
+                    names is None or scenes[0].object_names == names):
                 return scenes
             log(f"{folder}: {len(scenes)} scenes, not this run's bank ({want} of seeds from "
                 f"{seeds.start}, {cfg.objects} objects, clutter {cfg.clutter}); settling them "

@@ -6,6 +6,7 @@ serves the held-out comparison of the policy against the confidence pick.
 from __future__ import annotations
 
 import dataclasses
+import pathlib
 
 import jax
 import jax.numpy as jnp
@@ -13,7 +14,7 @@ import numpy as np
 from flax import struct
 
 from apeg_mjx.assets.ur5e_robotiq import DEPTH_NOISE
-from apeg_mjx.cases import TRAIN_SCENE_SEEDS
+from apeg_mjx.cases import DEFAULT_CASES, LEVELS, TRAIN_SCENE_SEEDS, load_cases
 from apeg_mjx.config import check_choice, check_range, field
 from apeg_mjx.dsac import replay
 from apeg_mjx.dsac.agent import DSAC, AgentState, DSACConfig
@@ -40,6 +41,10 @@ class TrainConfig:
     objects: int = field(4, "objects per scene (the paper: 20 moderate, 30 severe)")
     clutter: str = field("auto", "scene clutter level", choices=("auto", "moderate", "severe"))
     scenes: int = field(8, "training arrangements in the scene bank (one object set)")
+    object_set: str = field("", "a case folder (or 'moderate' / 'severe': the packaged cases) "
+                            "whose object set every training arrangement is made of (new "
+                            "arrangements of the objects eval sees; OBJECTS must be its "
+                            "count); '' = the set the run's first scene seed samples")
     eval_scenes: int = field(4, "held-out arrangements for the policy-vs-confidence comparison")
     eval_rounds: int = field(1, "rounds of held-out episodes (num_envs each) after training")
     iterations: int = field(8, "grasp-observe cycles per env")
@@ -121,6 +126,21 @@ def scene_seeds(cfg: TrainConfig) -> range:
     return range(base, base + 100_003)
 
 
+def object_set_names(cfg: TrainConfig) -> tuple[str, ...] | None:
+    """The objects of ``cfg.object_set``'s cases (None where it is ''); ``ValueError`` where
+    their count is not ``cfg.objects``, naming the folder."""
+    if not cfg.object_set:
+        return None
+    folder = (DEFAULT_CASES / cfg.object_set if cfg.object_set in LEVELS
+              else pathlib.Path(cfg.object_set))
+    names = tuple(load_cases(folder)[0].object_names)
+    if len(names) != cfg.objects:
+        raise ValueError(f"TrainConfig.object_set={cfg.object_set!r}: the cases in {folder} "
+                         f"hold {len(names)} objects, TrainConfig.objects is {cfg.objects}; "
+                         f"set --objects {len(names)}")
+    return names
+
+
 def make_scenes(cfg: TrainConfig, count: int):
     """``count`` settled arrangements of one object set (numpy, outside jit)."""
     import os
@@ -128,7 +148,8 @@ def make_scenes(cfg: TrainConfig, count: int):
     from apeg_mjx.scene_gen.scene import scene_set
 
     workers = cfg.scene_workers or min(os.cpu_count() or 1, 16)
-    return scene_set(cfg.objects, scene_seeds(cfg), cfg.clutter, workers, count=count)
+    return scene_set(cfg.objects, scene_seeds(cfg), cfg.clutter, workers, count=count,
+                     object_names=object_set_names(cfg))
 
 
 # Iteration modes: learn; the RL policy's argmax; top confidence; a sample from the RL policy;

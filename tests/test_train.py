@@ -151,6 +151,40 @@ def test_a_resumed_run_reads_its_scene_bank_back_instead_of_settling(tmp_path, m
     assert len(list((tmp_path / train.SCENES).glob("case_*.txt"))) == len(scenes)
 
 
+def test_a_bank_of_a_case_sets_objects_rearranges_exactly_those_objects(tmp_path, capsys):
+    """--object-set DIR: every training arrangement holds DIR's objects (eval's objects, new
+    arrangements: none of the case's poses, seeds in the training range); a bank of another
+    object set is not read back; an object count other than DIR's is an error naming both."""
+    import json
+
+    import apeg_mjx.train as train
+    from apeg_mjx.cases import TRAIN_SCENE_SEEDS
+    from apeg_mjx.scene_gen.case_file import write_case
+    from apeg_mjx.scene_gen.scene import SceneConfig, generate_scene
+
+    names = ("rubber_duck", "tomato")
+    case = generate_scene(SceneConfig(objects=2, seed=7), object_names=names)
+    (tmp_path / "cases").mkdir()
+    write_case(case, tmp_path / "cases" / "case_00.txt")
+    out = tmp_path / "run"
+    own = train.bank_scenes(TrainConfig(out=str(out), **TINY))
+    notes = []
+    cfg = TrainConfig(out=str(out), object_set=str(tmp_path / "cases"), **TINY)
+    bank = train.bank_scenes(cfg, log=notes.append)
+    assert own[0].object_names != names and "not this run's bank" in notes[0]
+    assert {sc.object_names for sc in bank} == {names}
+    assert all(json.loads(sc.settings)["seed"] >= TRAIN_SCENE_SEEDS for sc in bank)
+    assert not any(np.allclose(np.asarray(sc.poses), np.asarray(case.poses)) for sc in bank)
+    again = train.bank_scenes(cfg, log=notes.append)  # read back: no second note
+    assert len(notes) == 1 and [a.poses.tolist() for a in again] == [b.poses.tolist()
+                                                                     for b in bank]
+    with pytest.raises(ValueError, match=r"hold 2 objects.*--objects 2"):
+        train.make_scenes(TrainConfig(out=str(out), object_set=str(tmp_path / "cases"),
+                                      **{**TINY, "objects": 3}), 1)
+    assert main(["--object-set", str(tmp_path / "nowhere"), "--out", str(tmp_path / "r2")]) == 2
+    assert "nowhere" in capsys.readouterr().err
+
+
 def test_init_agent_continues_another_runs_agent_on_a_fresh_replay(straight, tmp_path, capsys):
     """Fine-tuning: --init-agent takes the agent (parameters, optimisers, update count) of
     another run's checkpoint, or of the agent file beside it (the checkpoint's agent arrays
