@@ -297,13 +297,14 @@ def choices(runner: LevelRunner, actor, prop):
     return np.asarray(pol), np.asarray(conf), np.asarray(logits)
 
 
-def load_critic(runner: LevelRunner, path: str, prop):
-    """(critic parameters, alpha) of a train checkpoint's agent; its networks must be the
-    ``--policy``'s (its ``config.json``), else ``load_tree`` names the mismatching array."""
+def load_critic(runner: LevelRunner, path: str, prop, part: str = "critic"):
+    """(critic parameters, alpha) of a train checkpoint's agent (``part``: ``critic``, or
+    ``target_critic``, their Polyak average); its networks must be the ``--policy``'s (its
+    ``config.json``), else ``load_tree`` names the mismatching array."""
     ex = runner.example_obs(prop)
     template = runner.agent.critic_net.init(jax.random.PRNGKey(0), *(ex[k] for k in OBS_KEYS))
     here = jax.sharding.SingleDeviceSharding(jax.devices()[0])
-    critic = load_tree(path, template, here, "--critic", prefix=".agent.critic")[0]
+    critic = load_tree(path, template, here, "--critic", prefix=f".agent.{part}")[0]
     log_alpha = load_tree(path, np.float32(0), here, "--critic", prefix=".agent.log_alpha")[0]
     return critic, float(np.exp(log_alpha))
 
@@ -494,6 +495,9 @@ def main(argv=None):
     p.add_argument("--critic", metavar="CHECKPOINT",
                    help="the checkpoint.msgpack of the run that wrote --policy: its critics' "
                         "argmax and the soft policy prior + Q / alpha are scored as picks too")
+    p.add_argument("--target-critic", action="store_true",
+                   help="with --critic, score the target critics (the critics' Polyak average, "
+                   "what the TD targets use) instead of the critics")
     p.add_argument("--soft-alpha", type=float, nargs="*", default=[], metavar="ALPHA",
                    help="with --critic, also the soft policy's argmax at these temperatures")
     p.add_argument("--decision", type=int, default=1,
@@ -533,7 +537,8 @@ def main(argv=None):
         pol, conf, logits = choices(runner, actor, prop)
         values = None
         if args.critic:
-            critic, alpha = load_critic(runner, args.critic, prop)
+            critic, alpha = load_critic(runner, args.critic, prop,
+                                        "target_critic" if args.target_critic else "critic")
             values = critic_values(runner, critic, alpha, prop, args.soft_alpha)
         state, cand, outcome, target = outcomes_of(
             level, record[level] if record else None, runner, case, prop, states)

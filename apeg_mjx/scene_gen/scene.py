@@ -430,13 +430,10 @@ def _arrangement(args) -> Scene | None:  # module level: a process pool pickles 
 
 
 def scene_set(objects: int, seeds, clutter: str = "auto", workers: int = 1,
-              count: int | None = None,
-              object_names: tuple[str, ...] | None = None) -> list[Scene]:
-    """One settled scene per seed, all of the object set that the first seed samples (one
-    compiled MJX world takes them all), or of ``object_names`` where given (``objects`` of
-    the catalog's names: new arrangements of a case set's objects). ``workers`` > 1 settles
-    them in that many processes (MuJoCo C, no JAX): the same scenes, faster on a many-core
-    host.
+              count: int | None = None, object_names: tuple | None = None) -> list[Scene]:
+    """One settled scene per seed, all of the object set that the first seed samples, or of
+    ``object_names`` (``objects`` then ignored; one compiled MJX world takes them all). ``workers``
+    > 1 settles them in that many processes (MuJoCo C, no JAX): the same scenes, faster.
 
     ``count``: ``seeds`` are candidates in order and the first ``count`` whose arrangement
     settles are used (a seed that cannot be settled is skipped; a scene's ``settings`` name
@@ -447,9 +444,6 @@ def scene_set(objects: int, seeds, clutter: str = "auto", workers: int = 1,
     check_range("scene_set workers", workers, 1, 256)
     if count is not None:
         check_range("scene_set count", count, 1, len(seeds))
-    if object_names is not None and len(object_names) != objects:
-        raise ValueError(f"scene_set: objects={objects} but object_names holds "
-                         f"{len(object_names)} names")
     skip, todo, first = count is not None, iter(seeds), None
     for seed in todo:
         first = _arrangement((SceneConfig(objects=objects, seed=seed, clutter=clutter),
