@@ -171,12 +171,11 @@ def bank_scenes(cfg: TrainConfig, log=print) -> list:
     from apeg_mjx.scene_gen.case_file import write_case
 
     folder, want = pathlib.Path(cfg.out) / SCENES, cfg.scenes + cfg.eval_scenes
-    seeds = scene_seeds(cfg)
+    seeds, names = scene_seeds(cfg), object_set_names(cfg)  # a bad --object-set fails here
     if folder.is_dir():
         try:
             scenes = load_cases(folder)
             made = [json.loads(sc.settings) for sc in scenes]
-            names = object_set_names(cfg)
             if len(scenes) == want and all(
                     m.get("seed") in seeds and m.get("objects") == cfg.objects
                     and m.get("clutter") == cfg.clutter for m in made) and (
