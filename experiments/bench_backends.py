@@ -124,16 +124,36 @@ def time_backend(world, scenes, grasps, impl: str, threads: int, B: int, reps: i
             "steps_per_grasp": None if steps is None else steps / B,
             "steps_per_s_thread": None if steps is None else steps / (grasp_t * threads),
             "outcomes": np.bincount(outcome, minlength=4).tolist(),
-            "outcome": outcome[:len(case)].tolist(),
-            "grasped": np.asarray(out.info["grasped"])[:len(case)].tolist(),
+            # every env's: env i ran fixed grasp i % len(case)
+            "outcome": outcome.tolist(),
+            "grasped": np.asarray(out.info["grasped"]).tolist(),
             "ref_steps_per_s": mj_step_rate(world, initial_qpos(world))}
 
 
-def agreement(row: dict, ref: dict) -> float:
-    """Share of the grasps both rows ran whose outcome class and lifted object are equal."""
-    n = min(len(row["outcome"]), len(ref["outcome"]))
-    return float(np.mean([row["outcome"][i] == ref["outcome"][i]
-                          and row["grasped"][i] == ref["grasped"][i] for i in range(n)]))
+def _results(row: dict) -> list[tuple[int, int]]:
+    """(outcome class, lifted object) of each env of ``row``; env i ran fixed grasp i % n."""
+    return list(zip(row["outcome"], row["grasped"]))
+
+
+def agreement(row: dict, ref: dict) -> tuple[float, int]:
+    """Share of ``row``'s envs whose outcome class and lifted object equal ``ref``'s on the same
+    fixed grasp (``ref``'s first run of it: MuJoCo C is bit-identical over copies), and how many
+    envs that is: every copy of a repeated grasp counts, so batches above the grasp count give
+    the agreement with a resolution of 1 / batch."""
+    n = row["fixed_grasps"]
+    got, want = _results(row), _results(ref)[:n]
+    pairs = [(g, want[i % n]) for i, g in enumerate(got) if i % n < len(want)]
+    return float(np.mean([g == w for g, w in pairs])), len(pairs)
+
+
+def copies_consistent(row: dict) -> float | None:
+    """Share of the fixed grasps whose copies in ``row`` all have the same outcome class and
+    lifted object (None where no grasp ran twice): below 1 where the backend's runs of one
+    grasp differ (MuJoCo Warp's GPU contacts come in run-to-run order)."""
+    n, got = row["fixed_grasps"], _results(row)
+    if len(got) <= n:
+        return None
+    return float(np.mean([len(set(got[j::n])) == 1 for j in range(n)]))
 
 
 def main(argv=None):
@@ -186,9 +206,16 @@ def main(argv=None):
                 console.log({"level": level, **time_backend(
                     world, scenes, (case, act), impl, threads or 1, B, 0, tol, compile_only=True)})
                 continue
-            r = {"level": level, "objects": len(scenes[0].object_names), "fixed_grasps": len(case),
-                 **time_backend(world, scenes, (case, act), impl, threads or 1, B, args.reps,
-                                tol)}
+            r = {"level": level, "objects": len(scenes[0].object_names), "fixed_grasps": len(case)}
+            try:
+                r.update(time_backend(world, scenes, (case, act), impl, threads or 1, B,
+                                      args.reps, tol))
+            except Exception as e:  # a row that does not fit the device is a result; go on
+                if "RESOURCE_EXHAUSTED" not in str(e) and "out of memory" not in str(e).lower():
+                    raise
+                r.update(impl=impl, threads=threads if impl == "c" else None, batch=B,
+                         sleep_tolerance=tol, device=str(jax.devices()[0].device_kind),
+                         error="out of memory: " + str(e).splitlines()[0][:300])
             console.log({k: v for k, v in r.items() if k not in ("outcome", "grasped")})
             rows.append(r)
             if args.json:
@@ -198,23 +225,28 @@ def main(argv=None):
     t = Table(title="Grasp physics backends: grasp attempts/s and grasp-observe cycles/s")
     for c in ("level", "objects", "device", "impl", "threads", "batch", "compile s", "grasps/s",
               "cycles/s", "cycles/s vs jax best", "C share of cycle", "S/F/I/N",
-              "agree with c ref", "steps/grasp", "steps/s/thread", "mj_step/s (1 thread)"):
+              "agree with c ref", "copies equal", "steps/grasp", "steps/s/thread",
+              "mj_step/s (1 thread)"):
         t.add_column(c, justify="right")
     for r in rows:
-        same = [q for q in rows if q["level"] == r["level"]]
+        tol = r.get("sleep_tolerance", 0.0)
+        name = r["impl"] + (f", sleep {tol:g}" if tol else "")
+        if "error" in r:
+            t.add_row(r["level"], str(r["objects"]), r["device"], name, str(r["threads"] or "-"),
+                      str(r["batch"]), r["error"][:60])
+            continue
+        same = [q for q in rows if q["level"] == r["level"] and "error" not in q]
         jax_best = max([q["cycles_per_s"] for q in same if q["impl"] == "jax"] or [float("nan")])
         ref = max([q for q in same if q["impl"] == "c" and not q.get("sleep_tolerance")],
                   key=lambda q: q["batch"], default=None)
-        tol = r.get("sleep_tolerance", 0.0)
-        t.add_row(r["level"], str(r["objects"]), r.get("device", "?"),
-                  r["impl"] + (f", sleep {tol:g}" if tol else ""),
+        t.add_row(r["level"], str(r["objects"]), r.get("device", "?"), name,
                   str(r["threads"] or "-"), str(r["batch"]), f"{r['compile_s']:.1f}",
                   f"{r['grasps_per_s']:.2f}", f"{r['cycles_per_s']:.2f}",
                   f"{r['cycles_per_s'] / jax_best:.1f}",
                   "-" if r["host_share"] is None else f"{r['host_share']:.2f}",
                   "/".join(map(str, r["outcomes"])),
-                  "-" if ref is None else f"{agreement(r, ref):.3f} of "
-                  f"{min(len(r['outcome']), len(ref['outcome']))}",
+                  "-" if ref is None else "{:.3f} of {}".format(*agreement(r, ref)),
+                  "-" if copies_consistent(r) is None else f"{copies_consistent(r):.3f}",
                   "-" if r.get("steps_per_grasp") is None else f"{r['steps_per_grasp']:.0f}",
                   "-" if r.get("steps_per_s_thread") is None else f"{r['steps_per_s_thread']:.0f}",
                   f"{r['ref_steps_per_s']:.0f}")

@@ -4,7 +4,7 @@
 # that it outlives the call, the compilation of those MJX-JAX rows into JAX's persistent cache
 # (it outlasts one call): a later call on the warm machine times them from the cache with
 # BENCH_ARGS "--levels moderate --c --jax-batch 256". It takes no GPU memory ahead (no
-# preallocation) and four of the host's cores (the last four: later calls' timings keep the rest); its log is /tmp/jax_bg.log, shown by setup.sh at every call.
+# preallocation) and JAX_BG_CORES of the host's cores (4; the last ones: later calls' timings keep the rest); its log is /tmp/jax_bg.log, shown by setup.sh at every call.
 # XLA autotunes on the GPU while it compiles (MJX-JAX at batch 1 024 asked for 53.8 GiB), so the
 # calls while it compiles must not hold the GPU's memory: c rows, not warp rows (a JAX process
 # preallocates 75 % of it, and the background compile runs out of memory beside one).
@@ -14,7 +14,7 @@ timeout ${BENCH_S:-540} python experiments/bench_backends.py \
   --json /tmp/bench.json 2>&1 | tee -a /tmp/bench.log
 cp /tmp/bench.json $OUT/bench_backends_gpu.json; cp /tmp/bench.log $OUT/bench_backends_gpu.log
 if [ -n "${JAX_BG:-}" ]; then
-  pin=""; command -v taskset > /dev/null && pin="taskset -c $(($(nproc) - 4))-$(($(nproc) - 1))"
+  n=${JAX_BG_CORES:-4}; pin=""; command -v taskset > /dev/null && pin="taskset -c $(($(nproc) - n))-$(($(nproc) - 1))"
   # Its own copy of the packages and of the code: later calls unpack warp-lang into /tmp/site
   # and replace the checkout while it compiles (JAX's cache key strips source locations).
   rm -rf /tmp/bg && mkdir -p /tmp/bg && cp -r /tmp/site /tmp/bg/site && cp -r apeg_mjx experiments /tmp/bg/
