@@ -211,6 +211,10 @@ class Trainer:
         from apeg_mjx.world import build_world
 
         self.cfg = cfg
+        if dsac.rank_weight and not cfg.all_candidates:
+            raise ValueError(f"DSACConfig.rank_weight={dsac.rank_weight} ranks every candidate's "
+                             "outcome of a state: it needs TrainConfig.all_candidates "
+                             "(--all-candidates)")
         # The env axis (envs, proposals, replay rows, SAC batches) is split over the mesh.
         self.mesh = mesh if mesh is not None else make_mesh(1)
         for name in ("num_envs", "replay_capacity", "batch_size"):

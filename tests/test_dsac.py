@@ -74,6 +74,61 @@ def test_losses_match_numpy_reference():
                                np.mean(a_p), rtol=1e-5)
 
 
+def test_ranking_term_against_numpy_and_its_gradient_orders_a_state():
+    """``ranking_loss`` against a loop over states and pairs (a state without a lifting and a
+    non-lifting real candidate counts nowhere); ``critic_loss`` with ``rank_weight`` adds it
+    for both critics, the taken candidate labelled by its own reward; descending it alone
+    puts every lifting candidate's value above every other one of its state."""
+    rng = np.random.default_rng(3)
+    B, K = 6, 5
+    q1, q2 = rng.normal(size=(B, K)) * 3, rng.normal(size=(B, K)) * 3
+    mask = rng.random((B, K)) < 0.8
+    mask[:, :2] = True
+    r_all = np.where(rng.random((B, K)) < 0.4, 10.0, -1.0)
+    r_all[0] = -1.0  # no lifting candidate: no pair
+    action = rng.integers(0, 2, B)
+    reward = np.where(rng.random(B) < 0.5, 10.0, -1.0)
+    lifted = r_all > 0
+    lifted[np.arange(B), action] = reward > 0
+
+    def np_rank(q):
+        per = []
+        for b in range(B):
+            terms = [np.log1p(np.exp(q[b, k] - q[b, j])) for j in range(K) for k in range(K)
+                     if mask[b, j] and mask[b, k] and lifted[b, j] and not lifted[b, k]]
+            if terms:
+                per.append(np.mean(terms))
+        return np.mean(per) if per else 0.0
+
+    j = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    jm, jl = jnp.asarray(mask), jnp.asarray(lifted)
+    np.testing.assert_allclose(losses.ranking_loss(j(q1), jl, jm), np_rank(q1), rtol=1e-5)
+    assert float(losses.ranking_loss(j(q1), jnp.zeros_like(jl), jm)) == 0.0
+    args = (j(q1), j(q2), jnp.asarray(action), j(reward), jnp.zeros(B), jnp.zeros(B), 0.9,
+            (j(r_all), jnp.zeros((B, K)), jnp.zeros(B), jm))
+    np.testing.assert_allclose(losses.critic_loss(*args, rank_weight=2.5),
+                               losses.critic_loss(*args) + 2.5 * (np_rank(q1) + np_rank(q2)),
+                               rtol=1e-5)
+    q = j(q1)
+    for _ in range(300):
+        q = q - 1.0 * jax.grad(losses.ranking_loss)(q, jl, jm)
+    q = np.asarray(q)
+    for b in range(B):
+        up, down = q[b][mask[b] & lifted[b]], q[b][mask[b] & ~lifted[b]]
+        if len(up) and len(down):
+            assert up.min() > down.max(), (b, up, down)
+
+
+def test_rank_weight_needs_every_candidates_outcome():
+    from apeg_mjx.dsac.agent import DSACConfig
+    from apeg_mjx.trainer import TrainConfig, Trainer
+
+    with pytest.raises(ValueError, match="rank_weight=1.0 .*--all-candidates"):
+        Trainer(TrainConfig(), DSACConfig(rank_weight=1.0))
+    with pytest.raises(ValueError, match="DSACConfig.rank_weight"):
+        DSACConfig(rank_weight=-1.0)
+
+
 def test_temperature_holds_the_policys_kl_to_the_prior():
     """d loss / d log_alpha = (1 - ratio) log K - KL(pi || pi_0), the KL summed in numpy: at the
     prior itself alpha falls (the policy may leave it), far from it alpha rises. A plain entropy

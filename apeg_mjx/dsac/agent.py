@@ -43,6 +43,10 @@ class DSACConfig:
                                 "(networks.standardise_features; 0: none)")
     encoder: bool = field(True, "the point-cloud encoders and transformer; off: actor and "
                           "critics linear in the grasp features (needs --feature-path)")
+    rank_weight: float = field(0.0, "weight of a within-state ranking term of the critics: "
+                               "each lifting candidate's value above each other candidate's "
+                               "of the same state (logistic, losses.ranking_loss); needs "
+                               "--all-candidates; 0: the squared TD error alone")
 
     def __post_init__(self):
         check_range("DSACConfig.gamma", self.gamma, 0.0, 1.0)
@@ -53,6 +57,7 @@ class DSACConfig:
         check_range("DSACConfig.target_entropy_ratio", self.target_entropy_ratio, 0.0, 1.0)
         check_range("DSACConfig.confidence_prior", self.confidence_prior, 0.0, 1000.0)
         check_range("DSACConfig.feature_path", self.feature_path, 0.0, 1000.0)
+        check_range("DSACConfig.rank_weight", self.rank_weight, 0.0, 1000.0)
         if not self.encoder and self.feature_path == 0:
             raise ValueError("DSACConfig.encoder=False (--no-encoder) leaves the networks no "
                              "input but the confidence: set feature_path > 0 (--feature-path)")
@@ -125,7 +130,7 @@ class DSAC:
         def critic_fn(p):
             q1, q2 = self.q(p, obs)
             return losses.critic_loss(q1, q2, batch["action"], batch["reward"], batch["done"],
-                                      v_next, cfg.gamma, others)
+                                      v_next, cfg.gamma, others, cfg.rank_weight)
 
         c_loss, c_grad = jax.value_and_grad(critic_fn)(st.critic)
         upd, critic_opt = self.opt.update(c_grad, st.critic_opt, st.critic)

@@ -12,7 +12,8 @@ stands; where it can, its values decide.
 
 - V(s') = sum_a pi(a|s') [min(Q1', Q2')(s', a) - alpha (log pi(a|s') - r(s', a))]   (target critics)
 - critic: sum_i mean_B (Q_i(s, a) - (r + gamma (1 - done) V(s')))^2; with every candidate's
-  outcome known (``critic_loss``'s ``others``), also the candidates not taken
+  outcome known (``critic_loss``'s ``others``), also the candidates not taken, and optionally
+  a within-state ranking term (``ranking_loss``)
 - actor: mean_B sum_a pi(a|s) [alpha (log pi(a|s) - r(s, a)) - min(Q1, Q2)(s, a)]
 - temperature: mean_B sum_a pi(a|s) [-log_alpha (log pi(a|s) - r(s, a) + H_target)], gradient on
   log_alpha (the usual parametrisation of alpha = exp(log_alpha)); H_target = -c log(1 / K) (the
@@ -63,14 +64,33 @@ def soft_value(target_logits, q1_target, q2_target, mask, alpha, prior_logits=No
     return jnp.sum(p * (q - alpha * (logp - prior_relative(prior_logits, mask))), axis=-1)
 
 
-def critic_loss(q1, q2, action, reward, done, next_value, gamma, others=None):
+def ranking_loss(q, lifted, mask):
+    """Within-state pairwise ranking of one critic's values (B, K): per state, the mean over
+    pairs (j lifted, k real and not lifted) of softplus(Q_k - Q_j), i.e. the logistic loss of
+    ranking each lifting candidate above each other one; then the mean over states that hold
+    such a pair (0 where none does). Units: Q in reward units, so a gap of a few units is a
+    confident order. Why: the argmax needs the order within a state, which the squared TD error
+    leaves to a small difference between large values."""
+    lose = mask & ~lifted
+    pair = (lifted & mask)[:, :, None] & lose[:, None, :]
+    gap = q[:, None, :] - q[:, :, None]  # [b, j, k] = Q_k - Q_j
+    per_state = jnp.sum(jnp.where(pair, jax.nn.softplus(gap), 0.0), axis=(1, 2))
+    n = jnp.sum(pair, axis=(1, 2))
+    has = n > 0
+    return jnp.sum(jnp.where(has, per_state / jnp.maximum(n, 1), 0.0)) / jnp.maximum(
+        jnp.sum(has), 1)
+
+
+def critic_loss(q1, q2, action, reward, done, next_value, gamma, others=None, rank_weight=0.0):
     """Sum over the twin critics of the mean squared TD error at the taken actions.
 
     ``others`` = (reward (B, K), done (B, K), value (B,), mask (B, K)): the outcomes of every
     candidate executed alone from the same states. The candidates not taken add their mean
     squared error to y = r + gamma (1 - done) V(s), the state's own soft value standing in
     for the state after them (exact for an infeasible grasp, which changes nothing; close
-    for a failed one), the two terms weighted equally."""
+    for a failed one), the two terms weighted equally. With them, ``rank_weight`` > 0 adds
+    that many times each critic's ``ranking_loss`` of lifting candidates (reward > 0; the
+    taken one's from ``reward``) above the others of its state."""
     y = jax.lax.stop_gradient(reward + gamma * (1.0 - done) * next_value)
     q1a = jnp.take_along_axis(q1, action[:, None], axis=-1)[:, 0]
     q2a = jnp.take_along_axis(q2, action[:, None], axis=-1)[:, 0]
@@ -81,7 +101,13 @@ def critic_loss(q1, q2, action, reward, done, next_value, gamma, others=None):
     y_all = jax.lax.stop_gradient(r_all + gamma * (1.0 - d_all) * value[:, None])
     w = mask & (jnp.arange(q1.shape[-1])[None, :] != action[:, None])
     err = jnp.where(w, (q1 - y_all) ** 2 + (q2 - y_all) ** 2, 0.0)
-    return loss + jnp.sum(err) / jnp.maximum(jnp.sum(w), 1)
+    loss = loss + jnp.sum(err) / jnp.maximum(jnp.sum(w), 1)
+    if rank_weight:
+        taken = jnp.arange(q1.shape[-1])[None, :] == action[:, None]
+        lifted = jnp.where(taken, reward[:, None] > 0, r_all > 0)
+        loss = loss + rank_weight * (ranking_loss(q1, lifted, mask)
+                                     + ranking_loss(q2, lifted, mask))
+    return loss
 
 
 def actor_loss(logits, q1, q2, mask, alpha, prior_logits=None):
