@@ -70,10 +70,7 @@ class CaseSetConfig:
 
     def quotas(self) -> list[int]:
         """Cases per occlusion stratum (one stratum spanning [0, 1] unless ``stratified``)."""
-        if not self.stratified:
-            return [self.count]
-        n = len(OCCLUSION_STRATA)
-        return [self.count // n + (k < self.count % n) for k in range(n)]
+        return stratified_quotas(self.count) if self.stratified else [self.count]
 
     def command(self, root) -> str:
         """The command line that makes this set in ``root/<level>/``."""
@@ -86,6 +83,12 @@ class CaseSetConfig:
         if self.max_seeds:
             flags.append(f"--make-max-seeds {self.max_seeds}")
         return "python -m apeg_mjx.eval " + " ".join(flags)
+
+
+def stratified_quotas(count: int) -> list[int]:
+    """``count`` split over ``OCCLUSION_STRATA`` as evenly as it goes, the lower strata first."""
+    n = len(OCCLUSION_STRATA)
+    return [count // n + (k < count % n) for k in range(n)]
 
 
 def stratum(occlusion: float, stratified: bool) -> int:
@@ -152,30 +155,28 @@ def _provenance() -> dict:
     return {"package_version": version, "commit": commit}
 
 
-def make_cases(folder, cfg: CaseSetConfig, log=None) -> list:
-    """``cfg.count`` settled cases in ``folder`` (``case_NN.txt`` and ``manifest.json``,
-    atomic writes), from seeds ``cfg.seed``, ``cfg.seed + 1``, ...: a seed whose arrangement
-    cannot be settled, or (``stratified``) whose occlusion falls in a full stratum, is skipped
-    and the manifest says why. Raises ``ValueError`` naming the setting, and writes nothing,
-    when the folder already holds cases (without ``replace``) or ``max_seeds`` seeds do not
-    give the count. Returns the scenes in file order."""
+def draw_arrangements(objects: int, clutter: str, first_seed: int, budget: int,
+                      quotas: list[int], stratified: bool, names=None, workers: int = 1,
+                      log=None):
+    """Settled arrangements from seeds ``first_seed``, ``first_seed + 1``, ... (at most
+    ``budget``) until stratum k of the target's initial occlusion from the start view holds
+    ``quotas[k]`` (one stratum, [0, 1], unless ``stratified``): a seed that cannot be settled,
+    or whose occlusion falls in a full stratum, is skipped. All of ``names``' objects, or of
+    the first settling seed's set. The same arrangements for any ``workers`` (processes).
+
+    Returns (accepted [(seed, scene, occlusion)] in seed order, skipped [{seed, reason}], the
+    object names, the first seed not examined: where a next draw starts); ``ValueError``
+    naming the counts where the budget does not fill the quotas."""
     import os
 
-    from apeg_mjx.scene_gen.case_file import write_case
-
-    folder = pathlib.Path(folder)
-    old = sorted(folder.glob("case_*.txt"))
-    if old and not cfg.replace:
-        raise ValueError(f"{folder} already holds {len(old)} case files; pass --make-replace to "
-                         "replace them, or choose another folder")
-    quotas, taken = cfg.quotas(), [0] * len(cfg.quotas())
-    accepted, skipped, names = [], [], None
-    seeds = iter(range(cfg.seed, cfg.seed + cfg.seed_budget))
+    count, taken = sum(quotas), [0] * len(quotas)
+    accepted, skipped, next_seed = [], [], first_seed
+    seeds = iter(range(first_seed, first_seed + budget))
     eye = start_eye()
-    workers = cfg.workers or min(os.cpu_count() or 1, 16)
+    workers = workers or min(os.cpu_count() or 1, 16)
     pool = None
     try:
-        while sum(taken) < cfg.count:
+        while sum(taken) < count:
             if names is None:  # the object set comes from the first seed that settles
                 batch = [next(seeds, None)]
             else:
@@ -183,7 +184,7 @@ def make_cases(folder, cfg: CaseSetConfig, log=None) -> list:
             batch = [s for s in batch if s is not None]
             if not batch:
                 break
-            jobs = [(cfg.num_objects, s, cfg.level, names, eye) for s in batch]
+            jobs = [(objects, s, clutter, names, eye) for s in batch]
             if names is not None and workers > 1 and len(jobs) > 1:
                 if pool is None:
                     import concurrent.futures
@@ -196,13 +197,14 @@ def make_cases(folder, cfg: CaseSetConfig, log=None) -> list:
             else:
                 results = [_settle(j) for j in jobs]
             for seed, scene, occ, error in results:  # in seed order: the same set for any pool
-                if sum(taken) == cfg.count:
+                if sum(taken) == count:
                     break
+                next_seed = seed + 1
                 if scene is None:
                     skipped.append({"seed": seed, "reason": error})
                     continue
                 names = names or scene.object_names
-                k = stratum(occ, cfg.stratified)
+                k = stratum(occ, stratified)
                 if taken[k] == quotas[k]:
                     lo, hi = OCCLUSION_STRATA[k]
                     skipped.append({"seed": seed, "reason": f"occlusion {occ:.3f}: stratum "
@@ -211,18 +213,43 @@ def make_cases(folder, cfg: CaseSetConfig, log=None) -> list:
                 taken[k] += 1
                 accepted.append((seed, scene, occ))
                 if log is not None:
-                    log(f"case {len(accepted)}/{cfg.count}: seed {seed}, occlusion {occ:.2f}")
+                    log(f"arrangement {len(accepted)}/{count}: seed {seed}, occlusion {occ:.2f}")
     finally:
         if pool is not None:
             pool.shutdown()
-    if sum(taken) < cfg.count:
+    if sum(taken) < count:
         have = ", ".join(f"{t} of {q}" for t, q in zip(taken, quotas))
         raise ValueError(
-            f"--make-count {cfg.count}: seeds {cfg.seed}..{cfg.seed + cfg.seed_budget - 1} "
-            f"(--make-max-seeds {cfg.seed_budget}) gave {have} case(s)"
-            + (" per occlusion stratum (<0.3, 0.3-0.7, >0.7)" if cfg.stratified else "")
-            + f"; {len(skipped)} seeds were skipped. Allow more seeds, ask for fewer cases or "
-            "objects, or drop --make-stratified; nothing was written")
+            f"seeds {first_seed}..{first_seed + budget - 1} gave {have} arrangement(s)"
+            + (" per occlusion stratum (<0.3, 0.3-0.7, >0.7)" if stratified else "")
+            + f"; {len(skipped)} seeds were skipped. Allow more seeds, ask for fewer "
+            "arrangements or objects, or do without stratification; nothing was written")
+    return accepted, skipped, names, next_seed
+
+
+def make_cases(folder, cfg: CaseSetConfig, log=None) -> list:
+    """``cfg.count`` settled cases in ``folder`` (``case_NN.txt`` and ``manifest.json``,
+    atomic writes), from seeds ``cfg.seed``, ``cfg.seed + 1``, ... (``draw_arrangements``):
+    a seed whose arrangement cannot be settled, or (``stratified``) whose occlusion falls in a
+    full stratum, is skipped and the manifest says why. Raises ``ValueError`` naming the
+    setting, and writes nothing, when the folder already holds cases (without ``replace``) or
+    ``max_seeds`` seeds do not give the count. Returns the scenes in file order."""
+    from apeg_mjx.scene_gen.case_file import write_case
+
+    folder = pathlib.Path(folder)
+    old = sorted(folder.glob("case_*.txt"))
+    if old and not cfg.replace:
+        raise ValueError(f"{folder} already holds {len(old)} case files; pass --make-replace to "
+                         "replace them, or choose another folder")
+    try:
+        accepted, skipped, names, _ = draw_arrangements(
+            cfg.num_objects, cfg.level, cfg.seed, cfg.seed_budget, cfg.quotas(), cfg.stratified,
+            workers=cfg.workers, log=log)
+    except ValueError as e:
+        raise ValueError(f"--make-count {cfg.count} (--make-max-seeds {cfg.seed_budget}): "
+                         f"{e}".replace("without stratification", "without --make-stratified")
+                         ) from e
+    eye = start_eye()
     accepted.sort(key=lambda a: a[0])
     cases = []
     for k, (seed, scene, occ) in enumerate(accepted):

@@ -64,6 +64,7 @@ CHECKPOINT, POLICY, METRICS, CURVE = ("checkpoint.msgpack", "policy.msgpack", "m
                                       "learning_curve.png")
 AGENT = "agent.msgpack"  # the checkpoint's agent alone, for --init-agent on another machine
 SCENES = "scenes"  # OUT/scenes/case_NNNN.txt: the settled bank, read back (bank_scenes)
+BANK = "bank.json"  # OUT/scenes/bank.json: how the bank was drawn (absent: unstratified)
 HELDOUT_EPISODES = "heldout_episodes.csv"
 HELDOUT_FIELDS = ("level", "round", "case", "scene", "method", "target_success", "attempts",
                   "grasps", "grasp_successes", "infeasible", "no_grasp")
@@ -176,23 +177,27 @@ def bank_scenes(cfg: TrainConfig, log=print) -> list:
         try:
             scenes = load_cases(folder)
             made = [json.loads(sc.settings) for sc in scenes]
+            bank = folder / BANK
+            drawn = json.loads(bank.read_text()) if bank.exists() else {"stratified": False}
             if len(scenes) == want and all(
                     m.get("seed") in seeds and m.get("objects") == cfg.objects
                     and m.get("clutter") == cfg.clutter for m in made) and (
-                    names is None or scenes[0].object_names == names):
+                    names is None or scenes[0].object_names == names) and (
+                    drawn.get("stratified") == cfg.stratified):
                 return scenes
             log(f"{folder}: {len(scenes)} scenes, not this run's bank ({want} of seeds from "
-                f"{seeds.start}, {cfg.objects} objects, clutter {cfg.clutter}); settling them "
-                "again")
+                f"{seeds.start}, {cfg.objects} objects, clutter {cfg.clutter}, stratified "
+                f"{cfg.stratified}); settling them again")
         except (OSError, ValueError) as e:
             log(f"{folder}: {e}; settling the scenes again")
-    scenes = make_scenes(cfg, want)
+    scenes = make_scenes(cfg, want, log=log if cfg.stratified else None)
     if is_main_process():
         folder.mkdir(parents=True, exist_ok=True)
         for stale in folder.glob("case_*.txt"):  # another bank's: the folder holds one
             stale.unlink()
         for k, sc in enumerate(scenes):
             write_case(sc, folder / f"case_{k:04d}.txt")
+        atomic_write_text(folder / BANK, json.dumps({"stratified": cfg.stratified}) + "\n")
     return scenes
 
 

@@ -46,6 +46,10 @@ class TrainConfig:
                             "arrangements of the objects eval sees; OBJECTS must be its "
                             "count); '' = the set the run's first scene seed samples")
     eval_scenes: int = field(4, "held-out arrangements for the policy-vs-confidence comparison")
+    stratified: bool = field(False, "training and held-out arrangements a third each in the "
+                             "strata of the target's initial occlusion from the start view "
+                             "(below 0.3, 0.3-0.7, above 0.7), as eval's packaged cases; off: "
+                             "the first seeds that settle")
     eval_rounds: int = field(1, "rounds of held-out episodes (num_envs each) after training")
     iterations: int = field(8, "grasp-observe cycles per env")
     updates_per_iteration: int = field(2, "SAC gradient steps per iteration")
@@ -141,15 +145,34 @@ def object_set_names(cfg: TrainConfig) -> tuple[str, ...] | None:
     return names
 
 
-def make_scenes(cfg: TrainConfig, count: int):
-    """``count`` settled arrangements of one object set (numpy, outside jit)."""
+def make_scenes(cfg: TrainConfig, count: int, log=None):
+    """``count`` settled arrangements of one object set (numpy, outside jit): the first
+    ``cfg.scenes`` are training arrangements, the rest held-out ones. ``cfg.stratified``: each
+    part drawn by ``cases.draw_arrangements`` in thirds over the occlusion strata, the held-out
+    part from the seeds after the training part's."""
     import os
 
+    from apeg_mjx.cases import draw_arrangements, stratified_quotas
     from apeg_mjx.scene_gen.scene import scene_set
 
     workers = cfg.scene_workers or min(os.cpu_count() or 1, 16)
-    return scene_set(cfg.objects, scene_seeds(cfg), cfg.clutter, workers, count=count,
-                     object_names=object_set_names(cfg))
+    names, seeds = object_set_names(cfg), scene_seeds(cfg)
+    if not cfg.stratified:
+        return scene_set(cfg.objects, seeds, cfg.clutter, workers, count=count,
+                         object_names=names)
+    out, first = [], seeds.start
+    for part in (min(cfg.scenes, count), count - min(cfg.scenes, count)):
+        if part == 0:
+            continue
+        try:
+            got, _, names, first = draw_arrangements(
+                cfg.objects, cfg.clutter, first, seeds.stop - first, stratified_quotas(part),
+                True, names, workers, log)
+        except ValueError as e:
+            raise ValueError(f"TrainConfig.stratified: {part} arrangements of {cfg.objects} "
+                             f"objects: {e}") from e
+        out += [scene for _, scene, _ in got]
+    return out
 
 
 # Iteration modes: learn; the RL policy's argmax; top confidence; a sample from the RL policy;

@@ -92,8 +92,8 @@ def test_a_seed_that_cannot_be_settled_is_skipped_and_the_count_still_written(tm
 def test_unmeetable_count_is_an_error_that_writes_nothing(tmp_path):
     cfg = CaseSetConfig("severe", count=3, seed=0, objects=8, stratified=True, max_seeds=5,
                         workers=1)
-    with pytest.raises(ValueError, match=r"--make-count 3: seeds 0..4 \(--make-max-seeds 5\) "
-                       r"gave 1 of 1, 1 of 1, 0 of 1 case\(s\) per occlusion stratum"):
+    with pytest.raises(ValueError, match=r"--make-count 3 \(--make-max-seeds 5\): seeds 0..4 "
+                       r"gave 1 of 1, 1 of 1, 0 of 1 arrangement\(s\) per occlusion stratum"):
         make_cases(tmp_path / "s", cfg)
     assert not (tmp_path / "s").exists() or not any((tmp_path / "s").iterdir())
     with pytest.raises(ValueError, match="CaseSetConfig.count=0 is outside"):

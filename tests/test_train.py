@@ -1,6 +1,7 @@
 """The closed-loop training command: a short CPU run with 2 envs trains, checkpoints and resumes
 to identical parameters; bad resumes fail clearly."""
 
+import dataclasses
 import json
 
 import jax
@@ -183,6 +184,32 @@ def test_a_bank_of_a_case_sets_objects_rearranges_exactly_those_objects(tmp_path
                                       **{**TINY, "objects": 3}), 1)
     assert main(["--object-set", str(tmp_path / "nowhere"), "--out", str(tmp_path / "r2")]) == 2
     assert "nowhere" in capsys.readouterr().err
+
+
+def test_a_stratified_bank_holds_each_part_in_thirds_over_the_occlusion_strata(tmp_path):
+    """--stratified: the training and the held-out arrangements are each a third in every
+    stratum of the target's initial occlusion from the start view (measured again here), the
+    held-out ones from later seeds; the bank is read back as drawn, and an unstratified run
+    does not take it for its own."""
+    import json
+
+    import apeg_mjx.train as train
+    from apeg_mjx.cases import start_eye, stratum
+    from apeg_mjx.scene_gen.occlusion import target_occlusion
+
+    cfg = TrainConfig(out=str(tmp_path / "run"), **{**TINY, "objects": 8, "scenes": 3,
+                                                    "eval_scenes": 3}, clutter="severe",
+                      stratified=True, scene_workers=1)
+    bank = train.bank_scenes(cfg)
+    strata = [stratum(target_occlusion(sc, eye=start_eye()), True) for sc in bank]
+    seeds = [json.loads(sc.settings)["seed"] for sc in bank]
+    assert sorted(strata[:3]) == [0, 1, 2] and sorted(strata[3:]) == [0, 1, 2], strata
+    assert seeds[:3] == sorted(seeds[:3]) and max(seeds[:3]) < min(seeds[3:]), seeds
+    notes = []
+    again = train.bank_scenes(cfg, log=notes.append)
+    assert not notes and [sc.settings for sc in again] == [sc.settings for sc in bank]
+    plain = train.bank_scenes(dataclasses.replace(cfg, stratified=False), log=notes.append)
+    assert "not this run's bank" in notes[0] and len(plain) == 6
 
 
 def test_init_agent_continues_another_runs_agent_on_a_fresh_replay(straight, tmp_path, capsys):
