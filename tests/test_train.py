@@ -132,7 +132,7 @@ def test_a_resumed_run_reads_its_scene_bank_back_instead_of_settling(tmp_path, m
     files = sorted((tmp_path / train.SCENES).glob("case_*.txt"))
     assert len(files) == len(scenes) == TINY["scenes"] + TINY["eval_scenes"]
     settled = []
-    monkeypatch.setattr(train, "make_scenes", lambda c, n: settled.append(n) or scenes)
+    monkeypatch.setattr(train, "make_scenes", lambda c, n, log=None: settled.append(n) or scenes)
     again = bank(resume=True)
     assert settled == []
     for a, b in zip(scenes, again):
