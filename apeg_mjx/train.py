@@ -164,7 +164,8 @@ _TRAINERS: dict = {}
 
 def bank_scenes(cfg: TrainConfig, log=print) -> list:
     """The run's scene bank (``make_scenes``), read back from OUT/scenes/ where that holds it
-    whole (the seeds, object count and clutter of this configuration: an earlier call of the
+    whole (the seeds, object count, clutter and stratification of this configuration,
+    ``BANK`` saying how it was drawn: an earlier call of the
     run wrote it, or it was made on another machine and copied there; settling 30-object
     scenes takes minutes), else settled and written there (the same seeds give the same
     scenes)."""
