@@ -166,7 +166,8 @@ def draw_arrangements(objects: int, clutter: str, first_seed: int, budget: int,
 
     Returns (accepted [(seed, scene, occlusion)] in seed order, skipped [{seed, reason}], the
     object names, the first seed not examined: where a next draw starts); ``ValueError``
-    naming the counts where the budget does not fill the quotas."""
+    naming the seeds and the counts per stratum where the budget does not fill the quotas
+    (the caller adds its remedy)."""
     import os
 
     count, taken = sum(quotas), [0] * len(quotas)
@@ -222,8 +223,7 @@ def draw_arrangements(objects: int, clutter: str, first_seed: int, budget: int,
         raise ValueError(
             f"seeds {first_seed}..{first_seed + budget - 1} gave {have} arrangement(s)"
             + (" per occlusion stratum (<0.3, 0.3-0.7, >0.7)" if stratified else "")
-            + f"; {len(skipped)} seeds were skipped. Allow more seeds, ask for fewer "
-            "arrangements or objects, or do without stratification; nothing was written")
+            + f"; {len(skipped)} seeds were skipped")
     return accepted, skipped, names, next_seed
 
 
@@ -247,8 +247,8 @@ def make_cases(folder, cfg: CaseSetConfig, log=None) -> list:
             workers=cfg.workers, log=log)
     except ValueError as e:
         raise ValueError(f"--make-count {cfg.count} (--make-max-seeds {cfg.seed_budget}): "
-                         f"{e}".replace("without stratification", "without --make-stratified")
-                         ) from e
+                         f"{e}. Allow more seeds, ask for fewer cases or objects, or drop "
+                         "--make-stratified; nothing was written") from e
     eye = start_eye()
     accepted.sort(key=lambda a: a[0])
     cases = []

@@ -170,7 +170,8 @@ def make_scenes(cfg: TrainConfig, count: int, log=None):
                 True, names, workers, log)
         except ValueError as e:
             raise ValueError(f"TrainConfig.stratified: {part} arrangements of {cfg.objects} "
-                             f"objects: {e}") from e
+                             f"objects: {e}. Ask for fewer scenes or objects, or drop "
+                             "--stratified") from e
         out += [scene for _, scene, _ in got]
     return out
 
