@@ -97,15 +97,19 @@ def time_backend(world, scenes, grasps, impl: str, threads: int, B: int, reps: i
         return {"impl": env.impl, "batch": B, "device": str(jax.devices()[0].device_kind),
                 "compile_s": {"reset": reset_s, "grasp": grasp_s, "propose": prop_s}}
     f_grasp, grasp_s = compiled(jax.jit(jax.vmap(env.step)), st, act_b)
-    out = jax.block_until_ready(f_grasp(st, act_b))  # warm-up (Batch creation)
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(f_grasp(st, act_b))  # c: creates the Batch; warp: its graphs
+    # MJX-JAX's compiled program has no first-run cost, and one of its grasps at 20 objects
+    # takes minutes on a GPU: its first run is its first timed repetition.
+    first = [time.perf_counter() - t0] if env.impl == "jax" else []
     f_prop, prop_s = compiled(jax.jit(loop.propose_envs), out, keys)
     jax.block_until_ready(f_prop(out, keys))
     h0 = getattr(env.physics, "host_seconds", None)
     s0 = getattr(env.physics, "host_steps", None)
     t0 = time.perf_counter()
-    for _ in range(reps):
+    for _ in range(reps - len(first)):
         jax.block_until_ready(f_grasp(st, act_b))
-    grasp_t = (time.perf_counter() - t0) / reps
+    grasp_t = (time.perf_counter() - t0 + sum(first)) / reps
     host_t = (env.physics.host_seconds - h0) / reps if h0 is not None else None
     steps = (env.physics.host_steps - s0) / reps if s0 is not None else None
     t0 = time.perf_counter()
