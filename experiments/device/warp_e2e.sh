@@ -7,7 +7,9 @@
 # pluggy-*.dist-info iniconfig-*.dist-info execnet-*.dist-info packaging-*.dist-info | xz -6.
 # The tests took more than 280 s on an H200 (session 42: 12 of 15 in 280 s), so the steps go in
 # two calls: E2E_STEPS=tests, then E2E_STEPS=train and E2E_STEPS=eval (train's set-up and
-# compile outlasted 170 s on an H200 in session 44; default: all three, over 600 s).
+# compile outlasted 170 s on an H200 in session 44; default: all three, over 600 s). Train runs
+# 10-object scenes: its held-out comparison after the iterations is 4 methods x objects // 2
+# cycles (at 20 objects, 40 cycles of about 20 s on warp, more than a call in session 46).
 source experiments/device/setup.sh
 [ -d /tmp/site/warp ] || { echo "warp-lang not installed on this machine: run warp.sh first"; exit 3; }
 if [ -f .pyt/pytest.tar.xz ] && [ ! -d /tmp/site/_pytest ]; then
@@ -19,8 +21,8 @@ if [[ $steps == *" tests "* ]]; then
     tests/test_grasp_physics.py tests/test_robot_env.py -k "warp" 2>&1 | tee -a $L || failed+=" tests"
 fi
 if [[ $steps == *" train "* ]]; then
-  timeout ${E2E_TRAIN_S:-330} python -m apeg_mjx.train --impl warp --num-envs ${E2E_ENVS:-64} \
-    --objects 20 --clutter moderate --scenes 16 --eval-scenes 2 --iterations 3 \
+  timeout ${E2E_TRAIN_S:-560} python -m apeg_mjx.train --impl warp --num-envs ${E2E_ENVS:-64} \
+    --objects 10 --clutter moderate --scenes 16 --eval-scenes 2 --iterations 3 \
     --warmup-iterations 1 --eval-rounds 1 --time-limit 90 --out /tmp/trwarp 2>&1 | tee -a $L \
     || failed+=" train"
 fi
