@@ -21,7 +21,9 @@ Rows already in ``--json`` (same level, backend, threads and batch) are kept and
 a long sweep continues over several calls. ``--compile-only`` compiles each row's three programs
 and times nothing: run in the background with JAX's persistent cache
 (``JAX_COMPILATION_CACHE_DIR``), it lets a later call time a program whose compilation outlasts
-one call (MJX-JAX's grasp step on a GPU host).
+one call (MJX-JAX's grasp step on a GPU host). ``--merge FILE ...`` adds the rows of other
+runs' json files (say, MJX-JAX's rows timed by a background process on the same host while
+this one ran others) that ``--json`` lacks, and the table shows them all.
 
     python experiments/bench_backends.py                         # CPU: c at batch 8, jax at 2
     python experiments/bench_backends.py --levels moderate severe --c 1:32 16:1024 \
@@ -178,6 +180,8 @@ def main(argv=None):
     p.add_argument("--per-case", type=int, default=40, help="fixed grasps per case (at most)")
     p.add_argument("--reps", type=int, default=3)
     p.add_argument("--json", default=None)
+    p.add_argument("--merge", nargs="*", default=[], metavar="FILE",
+                   help="add the rows of these json files that --json lacks (missing ones: none)")
     p.add_argument("--compile-only", action="store_true",
                    help="compile each row's programs (into the persistent cache), time nothing")
     args = p.parse_args(argv)
@@ -193,6 +197,13 @@ def main(argv=None):
             rows = json.load(f)["rows"]
     key = lambda r: (r["level"], r["impl"], r["threads"], r["batch"],  # noqa: E731
                      r.get("sleep_tolerance", 0.0))
+    for path in args.merge:  # a background run's file appears once its first row is done
+        if os.path.exists(path):
+            with open(path) as f:
+                have = {key(q) for q in rows}
+                rows += [q for q in json.load(f)["rows"] if key(q) not in have]
+    if args.json and args.merge:
+        atomic_write_text(args.json, json.dumps({"rows": rows}, indent=1))
     for level in args.levels:
         runs = [("c", int(t) or default_threads(), int(B), tol)
                 for t, B in (r.split(":") for r in args.c) for tol in [0.0, *args.c_sleep]]

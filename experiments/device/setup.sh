@@ -17,5 +17,6 @@ for d in .warpa .warpb .warpc; do [ -f $d/part ] && cp $d/part /tmp/warp-parts/$
 echo "call at $(date -u +%T)" >> /tmp/warp-parts/probe.txt
 cat /tmp/warp-parts/probe.txt; ls -la /tmp/warp-parts
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader; nproc
-[ -f /tmp/jax_bg.log ] && { echo "background MJX-JAX compilation:"; tail -n 4 /tmp/jax_bg.log; \
-  pgrep -f -- --compile-only > /dev/null && echo "(still running)"; cp /tmp/jax_bg.log $OUT/; }
+[ -f /tmp/jax_bg.log ] && { echo "background MJX-JAX rows:"; tail -n 4 /tmp/jax_bg.log; \
+  pgrep -f "bench_backends.py --c" > /dev/null && echo "(still running)"; cp /tmp/jax_bg.log $OUT/; }
+[ -f /tmp/bench_jax.json ] && cp /tmp/bench_jax.json $OUT/

@@ -28,7 +28,10 @@ PY
 fi
 python -c "import warp; warp.init(); print('warp', warp.__version__, 'CUDA devices', warp.get_cuda_device_count())" || exit 6
 [ -f /tmp/bench.json ] || echo '{"rows": []}' > /tmp/bench.json
+# Beside a background MJX-JAX process (bench.sh JAX_BG) Warp's graphs need the memory that JAX
+# would preallocate.
+pgrep -f "bench_backends.py --c" > /dev/null && export XLA_PYTHON_CLIENT_PREALLOCATE=false
 timeout ${WARP_S:-500} python experiments/bench_backends.py \
   ${WARP_ARGS:---levels moderate severe --c 0:1024 --jax-batch --warp-batch 256 1024 --reps 1} \
-  --json /tmp/bench.json 2>&1 | tee -a /tmp/warp.log
+  --json /tmp/bench.json --merge /tmp/bench_jax.json 2>&1 | tee -a /tmp/warp.log
 cp /tmp/bench.json $OUT/bench_backends_gpu.json; cp /tmp/warp.log $OUT/bench_backends_warp_gpu.log
