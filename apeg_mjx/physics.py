@@ -45,6 +45,7 @@ import numpy as np
 from flax import struct
 
 from apeg_mjx.assets import ur5e_robotiq as robot
+from apeg_mjx.contact_sensors import HOLD_DISTANCE, PAD_BODIES, sensor_collided, sensor_held
 
 # "warp" is offered only where warp-lang imports (mujoco-mjx's "warp" extra).
 IMPLS = ("auto", "c", "jax") + (("warp",) if importlib.util.find_spec("warp") else ())
@@ -92,8 +93,6 @@ def robot_geom_masks(m) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return robot_geom, robot_geom & (m.geom_bodyid < gripper_first), m.geom_bodyid == 0
 
 
-PAD_BODIES = tuple(robot.GRIPPER + f"{side}_pad" for side in ("left", "right"))
-HOLD_DISTANCE = 0.001  # m: a pad within this of a scene geom touches it (held)
 
 
 def pad_geom_masks(m) -> np.ndarray:
@@ -114,6 +113,8 @@ class CData:
 
 
 C_FIELDS = ("time", "qpos", "qvel", "act", "ctrl", "qacc_warmstart")
+_W = mujoco.mjtWarning  # a diverged simulation: a bad qpos, qvel or qacc (mj_checkPos, ...)
+DIVERGED_WARNINGS = [int(_W.mjWARN_BADQPOS), int(_W.mjWARN_BADQVEL), int(_W.mjWARN_BADQACC)]
 
 
 class Physics:
@@ -238,45 +239,6 @@ class MjxPhysics(Physics):
         return depth, seg, pos, mat
 
 
-def add_collision_sensors(spec: mujoco.MjSpec, model: mujoco.MjModel) -> None:
-    """Turns ``spec`` (compiled as ``model``) into the world for MuJoCo C: contact sensors for
-    the collision check (``found`` and ``dist`` of the deepest contact: one per arm link, then
-    robot vs table), then one per pad (its nearest contact with anything: ``held``), and no
-    automatic reset of a diverged state. Bodies, geoms and the state
-    layout stay ``model``'s; robot geoms never touch each other (contype 2, conaffinity 1), so
-    every contact of an arm link is one with the scene."""
-    m = model
-    gripper_first = m.body(robot.GRIPPER + "base_mount").id
-    base = m.body(robot.PREFIX + "base").id
-    found_dist = 1 | 8  # mjtConDataBit: found, dist
-    for b in range(base, gripper_first):
-        spec.add_sensor(name=f"collide_{m.body(b).name}", type=mujoco.mjtSensor.mjSENS_CONTACT,
-                        objtype=mujoco.mjtObj.mjOBJ_BODY, objname=m.body(b).name,
-                        intprm=[found_dist, 1, 1])  # reduce = mindist, num = 1
-    spec.add_sensor(name="collide_table", type=mujoco.mjtSensor.mjSENS_CONTACT,
-                    objtype=mujoco.mjtObj.mjOBJ_XBODY, objname=robot.PREFIX + "base",
-                    reftype=mujoco.mjtObj.mjOBJ_BODY, refname="world",
-                    intprm=[found_dist, 1, 1])
-    for pad in PAD_BODIES:
-        spec.add_sensor(name=f"held_{pad.split('/')[-1]}", type=mujoco.mjtSensor.mjSENS_CONTACT,
-                        objtype=mujoco.mjtObj.mjOBJ_BODY, objname=pad,
-                        intprm=[found_dist, 1, 1])
-    spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
-
-
-def sensor_collided(sensordata, depth: float, xp=np):
-    """Per simulation (..., nsensordata): whether an arm link or the robot-table sensor of
-    ``add_collision_sensors`` found a contact deeper than ``depth`` m (``xp``: np or jnp)."""
-    found, dist = sensordata[..., 0:-4:2], sensordata[..., 1:-4:2]  # the last 2: the pads
-    return xp.any((found > 0) & (dist < -depth), axis=-1)
-
-
-def sensor_held(sensordata, xp=np):
-    """Per simulation: whether both pad sensors found a contact within ``HOLD_DISTANCE``."""
-    found, dist = sensordata[..., -4::2], sensordata[..., -3::2]
-    return xp.all((found > 0) & (dist < HOLD_DISTANCE), axis=-1)
-
-
 def compact_template(m: mujoco.MjModel) -> CData:
     """The compact state at ``m``'s reference configuration (float32, JAX)."""
     return CData(time=jnp.zeros((), jnp.float32), qpos=jnp.asarray(m.qpos0, jnp.float32),
@@ -396,6 +358,9 @@ class CPhysics(Physics):
         grip = grip.reshape(n, steps)
         traced = ids = np.flatnonzero(active.reshape(n))
         hit, held, failed = np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool)
+        # Without MuJoCo's automatic reset a diverged state can stay finite (an object flung
+        # 1e10 m away): a simulation whose divergence warnings rise fails, as a NaN one does.
+        bad_before = b.warning[:, DIVERGED_WARNINGS, 1].sum(-1)
         qpos, qvel, ctrl = views["qpos"], views["qvel"], views["ctrl"]
         trace = None
         if self.qpos_trace is not None and len(ids):
@@ -420,6 +385,9 @@ class CPhysics(Physics):
                 # non-finite does, so the env resets them alone; the others ran the step.
                 failed[e.ids] = True
                 ids = ids[~failed[ids]]
+            diverged = b.warning[ids][:, DIVERGED_WARNINGS, 1].sum(-1) > bad_before[ids]
+            failed[ids[diverged]] = True
+            ids = ids[~diverged]
             hit[ids] |= self._collided(sens[ids])
             if self.awake_log is not None and self.sleep:
                 self.awake_log.append((views["tree_asleep"] < 0).sum(-1))

@@ -5,9 +5,9 @@ The operations and their meaning are ``physics.Physics``'s. The env's state is t
 ``CData`` (as with ``c``): every physics call fills a Warp ``mjx.Data`` template with it and
 reads it back, so that nothing outside this module sees Warp's data, whose contact arrays are
 shared by all envs of a call (``naconmax`` slots) rather than batched per env. The collision
-check and ``held`` read the contact sensors of the C model (``physics.add_collision_sensors``,
-evaluated by Warp in the same step as its contacts); the depth image casts MJX-JAX's ``ray``
-over the geom poses that Warp computed.
+check and ``held`` read the contact sensors of the C model
+(``contact_sensors.add_collision_sensors``, evaluated by Warp in the same step as its
+contacts); the depth image casts MJX-JAX's ``ray`` over the geom poses that Warp computed.
 """
 
 from __future__ import annotations
@@ -19,14 +19,8 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from apeg_mjx.physics import (
-    C_FIELDS,
-    CData,
-    Physics,
-    compact_template,
-    sensor_collided,
-    sensor_held,
-)
+from apeg_mjx.contact_sensors import sensor_collided, sensor_held
+from apeg_mjx.physics import C_FIELDS, CData, Physics, compact_template
 
 # Contact slots per env in the arena all envs of a call share: a settled 20-30 object pile has
 # 70-180 contacts (MuJoCo C, the packaged cases); Warp warns when a step overflows it.

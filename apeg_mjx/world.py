@@ -72,7 +72,7 @@ def build_world(scene: Scene, camera: robot.CameraConfig = robot.CameraConfig(),
     spec.option.iterations = solver_iterations
     spec.option.ls_iterations = ls_iterations
     model = spec.compile()
-    from apeg_mjx.physics import add_collision_sensors
+    from apeg_mjx.contact_sensors import add_collision_sensors
 
     add_collision_sensors(spec, model)
     c_model = spec.compile()

@@ -315,6 +315,23 @@ def test_unreachable_grasp_is_infeasible_and_nan_resets_only_its_env(box_env, vi
     assert bool(out.done[1]) and not bool(out.done[0])
 
 
+@pytest.mark.parametrize("box_env", ["c"], indirect=True)
+def test_a_diverged_but_finite_simulation_resets_only_its_env(box_env, view_q):
+    """A box thrown at 2e10 m/s stays finite (float32) over the grasp, but MuJoCo warns of a bad
+    qvel (above mjMAXVAL) at once: that env is reset and counted, the other grasps as usual."""
+    from apeg_mjx.env import SUCCESS
+
+    state = box_env.reset(jax.random.split(jax.random.PRNGKey(1), 2))
+    vx = int(box_env.env.object_vadr[0])
+    state = state.replace(data=state.data.replace(qvel=state.data.qvel.at[1, vx].set(2e10)))
+    out = box_env.step(state, _action([[0.05, 0.0, 0.025], [0.05, 0.0, 0.025]], view_q))
+    assert out.metrics["nonfinite"].tolist() == [0, 1]
+    assert int(out.info["outcome"][0]) == SUCCESS and bool(out.done[1])
+    qpos = np.asarray(out.data.qpos)
+    assert np.all(np.abs(qpos) < 10.0)  # env 1 back at its scene's start, box on the table
+    assert np.allclose(qpos[1, :3], [0.05, 0.0, 0.02], atol=0.005)
+
+
 def test_the_release_waits_until_the_scene_is_at_rest():
     """After the release piece, the env keeps simulating a release-long piece at a time while
     an object moves faster than ``settle_speed``, up to ``settle_seconds``: a box thrown up at
