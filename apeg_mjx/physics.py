@@ -24,9 +24,10 @@ the compact state (qpos, qvel, act, ctrl, warm start, time: float32) and the ima
 between device and host. The collision check reads contact sensors added to the C model (one
 per arm link, one robot-table, one per pad), which MuJoCo evaluates in the same step as MJX's
 contact list.
-MuJoCo's automatic reset on a diverged state is disabled, so a diverged simulation's state
-turns non-finite, as MJX's does, and the env resets that one env. ``jax`` is ``MjxPhysics``
-here; ``warp`` is ``physics_warp.WarpPhysics``; ``env.make_physics`` picks one.
+MuJoCo's automatic reset on a diverged state is disabled: a simulation whose bad-qpos, qvel or
+qacc warnings rise during a grasp, or whose state turns non-finite (as MJX's do), fails, and
+the env resets that one env. ``jax`` is ``MjxPhysics`` here; ``warp`` is
+``physics_warp.WarpPhysics``; ``env.make_physics`` picks one.
 """
 
 from __future__ import annotations
@@ -91,8 +92,6 @@ def robot_geom_masks(m) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     gripper_first = m.body(robot.GRIPPER + "base_mount").id
     robot_geom = robot_body[m.geom_bodyid]
     return robot_geom, robot_geom & (m.geom_bodyid < gripper_first), m.geom_bodyid == 0
-
-
 
 
 def pad_geom_masks(m) -> np.ndarray:
