@@ -23,9 +23,8 @@ if [ -n "${JAX_BG:-}" ]; then
   # Its own copy of the packages and of the code: later calls unpack warp-lang into /tmp/site
   # and replace the checkout while it compiles (JAX's cache key strips source locations).
   rm -rf /tmp/bg && mkdir -p /tmp/bg && cp -r /tmp/site /tmp/bg/site && cp -r apeg_mjx experiments /tmp/bg/
+  mode=--compile-only; [ -n "${JAX_BG_TIMED:-}" ] && mode="--json /tmp/bench_jax.json"
   (cd /tmp/bg && setsid nohup env XLA_PYTHON_CLIENT_PREALLOCATE=false PYTHONPATH=/tmp/bg/site:/tmp/bg \
-    $pin python experiments/bench_backends.py --c $JAX_BG \
-    $([ -n "${JAX_BG_TIMED:-}" ] && echo "--json /tmp/bench_jax.json" || echo --compile-only) \
-    > /tmp/jax_bg.log 2>&1 < /dev/null &)
-  echo "MJX-JAX rows started in the background ($([ -n "${JAX_BG_TIMED:-}" ] && echo timed || echo compile only)): $JAX_BG"
+    $pin python experiments/bench_backends.py --c $JAX_BG $mode > /tmp/jax_bg.log 2>&1 < /dev/null &)
+  echo "MJX-JAX rows started in the background ($mode): $JAX_BG"
 fi
