@@ -143,6 +143,97 @@ def fit_logistic(X, y, l2: float = 1.0, iterations: int = 30):
     return lambda Z: np.concatenate([(Z - mu) / sd, np.ones((len(Z), 1))], 1) @ w, w / np.r_[sd, 1]
 
 
+def fit_mlp(X, y, hidden: int, l2: float = 1e-3, steps: int = 3000, lr: float = 3e-3,
+            seed: int = 0):
+    """A one-hidden-layer (``hidden`` tanh units) logistic model on standardised features,
+    fitted by full-batch Adam to the mean cross-entropy plus ``l2`` times the squared weights
+    (biases free): the logistic fit's inputs with interactions between them. Returns a function
+    giving logits of new rows, and None (no per-unit weights)."""
+    mu, sd = X.mean(0), X.std(0) + 1e-9
+    A, t = jnp.asarray((X - mu) / sd, jnp.float32), jnp.asarray(y, jnp.float32)
+    k1, k2 = jax.random.split(jax.random.PRNGKey(seed))
+    params = {"w1": jax.random.normal(k1, (X.shape[1], hidden)) / np.sqrt(X.shape[1]),
+              "b1": jnp.zeros(hidden), "w2": jax.random.normal(k2, (hidden,)) / np.sqrt(hidden),
+              "b2": jnp.zeros(())}
+
+    def logits(p, Z):
+        return jnp.tanh(Z @ p["w1"] + p["b1"]) @ p["w2"] + p["b2"]
+
+    def loss(p):
+        bce = optax.sigmoid_binary_cross_entropy(logits(p, A), t).mean()
+        return bce + l2 * (jnp.sum(p["w1"] ** 2) + jnp.sum(p["w2"] ** 2))
+
+    opt = optax.adam(lr)
+
+    @jax.jit
+    def fit(p):
+        def body(_, c):
+            p, s = c
+            upd, s = opt.update(jax.grad(loss)(p), s, p)
+            return optax.apply_updates(p, upd), s
+        return jax.lax.fori_loop(0, steps, body, (p, opt.init(p)))[0]
+
+    params = fit(params)
+    return lambda Z: np.asarray(logits(params, jnp.asarray((Z - mu) / sd, jnp.float32)),
+                                np.float64), None
+
+
+def model_comparison(X, lab, case, fold, scored, level: str, hidden: list[int],
+                     l2s: list[float], shares: list[float]) -> list[dict]:
+    """The logistic fit against ``fit_mlp`` at each width of ``hidden`` and weight penalty of
+    ``l2s``, on the same folds by case (``fold``; -2: fitted in every fold) and features, each
+    fold fitted on a share of its training cases (``shares``, ``training_cases``): held-out
+    ranking AUC and its difference from the logistic fit's at that share with a 95 % interval
+    over cases (``auc_difference``), the fitted argmax's first grasp minus the confidence
+    pick's, and the AUC in sample (fitted on every start, scored on the same): does more
+    capacity on these inputs rank candidates of arrangements it did not see better, or only
+    those it saw, and does more data change that?"""
+    has = lab["valid"].any(1)
+    rows = np.nonzero(has & scored)[0]
+    everything = lab["valid"] & has[:, None]
+    models = [(0, 0.0)] + [(w, l2) for w in hidden for l2 in l2s]
+    out = []
+    for share in shares:
+        base = None
+        for width, l2 in models:
+            fit = fit_logistic if width == 0 else (
+                lambda A, y, w=width, l2=l2: fit_mlp(A, y, w, l2=l2, seed=0))
+            held = np.zeros(lab["valid"].shape)
+            for f in sorted(set(fold[rows])):
+                starts = training_cases(np.nonzero(has & (fold != f))[0], case, share, seed=f)
+                tr = np.isin(np.arange(len(has)), starts)[:, None] & everything
+                te = np.nonzero(fold == f)[0]
+                predict = fit(X[tr], lab["lift"][tr].astype(float))[0]
+                held[te] = predict(X[te].reshape(-1, X.shape[-1])).reshape(len(te), -1)
+            inside = float("nan")
+            if share == 1.0:
+                predict = fit(X[everything], lab["lift"][everything].astype(float))[0]
+                inside = ranking_auc(predict(X[rows].reshape(-1, X.shape[-1])).reshape(
+                    len(rows), -1), lab["lift"][rows], lab["valid"][rows])
+            v = held[rows]
+            base = v if width == 0 else base
+            r = {"hidden": width, "l2": l2, "train_share": share,
+                 "auc_lift": ranking_auc(v, lab["lift"][rows], lab["valid"][rows]),
+                 "auc_lift_in_sample": inside,
+                 "minus_logistic": auc_difference(v, base, lab["lift"][rows],
+                                                  lab["valid"][rows], case[rows]),
+                 "pick": pick_rates(v, lab, rows),
+                 "minus_confidence": pick_vs_confidence(v, lab, rows, case[scored], level)}
+            out.append(r)
+            console.print(f"{level}: {model_line(r)}")
+    return out
+
+
+def model_line(r) -> str:
+    """One ``model_comparison`` record in words."""
+    d, m = r["minus_logistic"], r["minus_confidence"]["target"]
+    name = "logistic" if r["hidden"] == 0 else f"MLP {r['hidden']} tanh, l2 {r['l2']:g}"
+    return (f"{name}, {r['train_share']:g} of the training cases: held-out AUC lift "
+            f"{r['auc_lift']:.3f} (minus the logistic's {d[0]:+.3f} [{d[1]:+.3f}, {d[2]:+.3f}]), "
+            f"in sample {r['auc_lift_in_sample']:.3f}; first grasp target - confidence pick "
+            f"{m[0]:+.3f} [{m[1]:+.3f}, {m[2]:+.3f}]")
+
+
 def fit_fold(obs, y, valid, train, test, prior: float, steps, batch: int, lr: float, seed: int,
              path: float = 0.0, encoder: bool = True):
     """Held-out logits (len(test), K) at each of ``steps`` of a BCE fit on the ``train``
@@ -243,6 +334,10 @@ def feature_fit(level, record, more, args, t):
            "features": list(names),
            "weights_per_unit": dict(zip(names + ("bias",), weights.tolist())),
            "transfer": transfer(X, lab, case, has & scored)}
+    if args.feature_hidden:
+        row["model_comparison"] = model_comparison(X, lab, case, fold, scored, level,
+                                                   args.feature_hidden, args.feature_l2,
+                                                   args.train_share)
     if args.shape_features:  # the same transfer without the shape inputs, beside it
         row["transfer_without_shape"] = transfer(base, lab, case, has & scored)
     if more:
@@ -419,6 +514,12 @@ def main(argv=None):
     p.add_argument("--train-share", type=float, nargs="+", default=[1.0], metavar="S",
                    help="fit each fold on this share of the other folds' cases (a learning "
                         "curve in arrangements)")
+    p.add_argument("--feature-hidden", type=int, nargs="*", default=[], metavar="H",
+                   help="with --features: also a one-hidden-layer fit of H tanh units each, "
+                        "against the logistic one (held out and in sample; at each "
+                        "--train-share)")
+    p.add_argument("--feature-l2", type=float, nargs="+", default=[1e-3], metavar="L2",
+                   help="the --feature-hidden fits' weight penalties (each one a fit)")
     p.add_argument("--skip-networks", action="store_true", help="only the feature fit")
     p.add_argument("--out", default="runs/critic_fit")
     args = p.parse_args(argv)
@@ -534,6 +635,7 @@ def main(argv=None):
                        *r["minus_confidence"]["target"], *r["minus_confidence"]["lift"]), "",
                    "Feature weights (all starts, per unit): " + ", ".join(
                        f"{k} {v:+.3g}" for k, v in r["weights_per_unit"].items())]
+            md += ["", *(model_line(x) for x in r.get("model_comparison", []))]
             md += ["", *(f"Fitted on the first set, {transfer_line(x)}" for x in r["transfer"])]
             md += ["", *(f"Without the shape inputs: {transfer_line(x)}"
                          for x in r.get("transfer_without_shape", []))]

@@ -141,6 +141,16 @@ def test_critic_probes_against_hand_counts(experiment_script):
     y = (rng.random(4000) < 1 / (1 + np.exp(-(X @ [1.5, -1.0] + 0.5)))).astype(float)
     _, w = fit.fit_logistic(X, y, l2=0.1)
     np.testing.assert_allclose(w, [1.5, -1.0, 0.5], atol=0.15)
+    # an interaction (lifts where the two features share a sign): no linear ranking exists,
+    # the hidden layer's fit finds it
+    Xx = rng.normal(size=(2000, 2))
+    yx = (Xx[:, 0] * Xx[:, 1] > 0).astype(float)
+    new = rng.normal(size=(500, 2))
+    truth = new[:, 0] * new[:, 1] > 0
+    for model, lo, hi in ((fit.fit_logistic, 0.0, 0.6), (lambda a, b: fit.fit_mlp(a, b, 8),
+                                                          0.95, 1.0)):
+        pred = model(Xx, yx)[0](new)
+        assert lo <= np.mean((pred > 0) == truth) <= hi
     rot = np.linalg.qr(rng.normal(size=(50, 3, 3)))[0]
     d = experiment_script("grasp_sensitivity").sideways(rot, rng)
     np.testing.assert_allclose(np.sum(d * rot[:, :, 2], -1), 0, atol=1e-12)
