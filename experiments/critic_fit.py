@@ -228,10 +228,11 @@ def model_line(r) -> str:
     """One ``model_comparison`` record in words."""
     d, m = r["minus_logistic"], r["minus_confidence"]["target"]
     name = "logistic" if r["hidden"] == 0 else f"MLP {r['hidden']} tanh, l2 {r['l2']:g}"
+    inside = r["auc_lift_in_sample"]  # fitted on every start: only at the whole share
     return (f"{name}, {r['train_share']:g} of the training cases: held-out AUC lift "
-            f"{r['auc_lift']:.3f} (minus the logistic's {d[0]:+.3f} [{d[1]:+.3f}, {d[2]:+.3f}]), "
-            f"in sample {r['auc_lift_in_sample']:.3f}; first grasp target - confidence pick "
-            f"{m[0]:+.3f} [{m[1]:+.3f}, {m[2]:+.3f}]")
+            f"{r['auc_lift']:.3f} (minus the logistic's {d[0]:+.3f} [{d[1]:+.3f}, {d[2]:+.3f}])"
+            + (f", in sample {inside:.3f}" if np.isfinite(inside) else "")
+            + f"; first grasp target - confidence pick {m[0]:+.3f} [{m[1]:+.3f}, {m[2]:+.3f}]")
 
 
 def fit_fold(obs, y, valid, train, test, prior: float, steps, batch: int, lr: float, seed: int,
@@ -523,6 +524,12 @@ def main(argv=None):
     p.add_argument("--skip-networks", action="store_true", help="only the feature fit")
     p.add_argument("--out", default="runs/critic_fit")
     args = p.parse_args(argv)
+    if args.feature_hidden and not args.features:
+        p.error("--feature-hidden fits the hand-made features: it needs --features")
+    if any(h < 1 for h in args.feature_hidden):
+        p.error(f"--feature-hidden {args.feature_hidden}: each width must be at least 1")
+    if any(l2 < 0 for l2 in args.feature_l2):
+        p.error(f"--feature-l2 {args.feature_l2}: a weight penalty is at least 0")
     record = read_record(args.headroom, args.levels)
     extra = [read_record(path, args.levels) for path in args.more_headroom]
     more = {lv: [r[lv] for r in extra] for lv in args.levels}
