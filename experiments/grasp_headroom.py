@@ -1,7 +1,8 @@
 """What a better grasp choice can add: every candidate of the start view executed, and the
 picks of the policy, the confidence, a random candidate and an oracle scored on the outcomes.
 
-On the packaged cases of each level (or ``--cases``), for ``--rounds`` rounds, the start of each
+On the packaged cases of each level (or ``--cases``, or ``--bank``: training arrangements of
+the level's packaged objects, labels for a fit), for ``--rounds`` rounds, the start of each
 case as eval's episodes see it (the same episode keys, so the same depth noise and candidates).
 Every valid candidate is then executed alone from that start state on the ``c`` backend, so each
 candidate's outcome (lifted / failed / infeasible, and whether the lifted object is the
@@ -481,6 +482,33 @@ def by_previous(previous, state, cand, outcome, target, pol, conf) -> dict:
     return out
 
 
+def training_bank(level: str, seed: int, count: int, stratified: bool, folder) -> pathlib.Path:
+    """``count`` settled training arrangements of ``level``'s packaged objects, train's bank of
+    ``TrainConfig(seed=seed, object_set=level)`` (``train.bank_scenes``: its training seeds,
+    above every case set's; read back from ``folder`` where it holds them), its training part
+    copied to ``folder/cases`` as case files; returns that folder. ``SystemExit`` naming the
+    flag where the count is outside train's range."""
+    import shutil
+
+    from apeg_mjx.cases import LEVELS
+    from apeg_mjx.train import SCENES, bank_scenes
+    from apeg_mjx.trainer import TrainConfig
+
+    try:
+        cfg = TrainConfig(objects=LEVELS[level], clutter=level, object_set=level, scenes=count,
+                          eval_scenes=1, seed=seed, stratified=stratified, out=str(folder))
+    except ValueError as e:
+        raise SystemExit(f"--bank {seed} {count}: {e}") from e
+    bank_scenes(cfg)
+    cases = pathlib.Path(folder) / "cases"
+    cases.mkdir(parents=True, exist_ok=True)
+    for stale in cases.glob("case_*.txt"):  # an earlier count's
+        stale.unlink()
+    for k in range(count):
+        shutil.copy(pathlib.Path(folder) / SCENES / f"case_{k:04d}.txt", cases)
+    return cases
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--levels", nargs="+", default=["moderate"], choices=["moderate", "severe"])
@@ -509,6 +537,14 @@ def main(argv=None):
     p.add_argument("--cases", metavar="DIR",
                    help="the case files of one level (eval --make-cases DIR/LEVEL) instead of "
                         "the packaged ones; with one --levels")
+    p.add_argument("--bank", type=int, nargs=2, metavar=("SEED", "COUNT"),
+                   help="instead of case files: COUNT training arrangements of the level's "
+                        "packaged objects, drawn as train's bank with --seed SEED --object-set "
+                        "LEVEL (its training seeds, none a case set's), settled on every core "
+                        "into OUT/bank/ (read back there when it holds them); with one --levels")
+    p.add_argument("--bank-stratified", action="store_true",
+                   help="with --bank: a third of the arrangements in each occlusion stratum, as "
+                        "train --stratified")
     p.add_argument("--at-rest", type=float, default=0.01, metavar="M/S",
                    help="with --decision > 1: a state whose fastest object is at most this "
                         "fast is at rest (by_motion splits the decision's figures by it)")
@@ -519,6 +555,13 @@ def main(argv=None):
     if args.cases and len(args.levels) != 1:
         raise SystemExit(f"--cases {args.cases}: one level's case files; give one --levels, "
                          f"not {args.levels}")
+    if args.bank:
+        if args.cases or len(args.levels) != 1:
+            raise SystemExit(f"--bank {' '.join(map(str, args.bank))}: one level's arrangements "
+                             f"instead of --cases; give one --levels, not {args.levels}"
+                             + (f", and no --cases (got {args.cases})" if args.cases else ""))
+        args.cases = str(training_bank(args.levels[0], *args.bank, args.bank_stratified,
+                                       pathlib.Path(args.out) / "bank"))
     record = read_record(args.outcomes, args.levels) if args.outcomes else None
     for level in args.levels if record else ():
         made = (record[level].get("decision", 1), record[level].get("after_method", "apeg"))
@@ -563,6 +606,9 @@ def main(argv=None):
         res["seconds"] = time.perf_counter() - t0
         res["decision"], res["after_method"] = args.decision, args.after_method
         res["cases"] = args.cases
+        if args.bank:
+            res["bank"] = {"seed": args.bank[0], "count": args.bank[1],
+                           "stratified": args.bank_stratified}
         res["grasps"] = {"state": state.tolist(), "candidate": cand.tolist(),
                          "outcome": outcome.tolist(), "target": target.tolist(),
                          "round": rnd.tolist(), "case": case.tolist(),
