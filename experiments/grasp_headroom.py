@@ -556,10 +556,13 @@ def main(argv=None):
         raise SystemExit(f"--cases {args.cases}: one level's case files; give one --levels, "
                          f"not {args.levels}")
     if args.bank:
-        if args.cases or len(args.levels) != 1:
-            raise SystemExit(f"--bank {' '.join(map(str, args.bank))}: one level's arrangements "
-                             f"instead of --cases; give one --levels, not {args.levels}"
-                             + (f", and no --cases (got {args.cases})" if args.cases else ""))
+        flag = f"--bank {' '.join(map(str, args.bank))}"
+        if args.cases:
+            raise SystemExit(f"{flag}: its arrangements replace the case files; drop --cases "
+                             f"{args.cases}")
+        if len(args.levels) != 1:
+            raise SystemExit(f"{flag}: one level's arrangements; give one --levels, not "
+                             f"{args.levels}")
         args.cases = str(training_bank(args.levels[0], *args.bank, args.bank_stratified,
                                        pathlib.Path(args.out) / "bank"))
     record = read_record(args.outcomes, args.levels) if args.outcomes else None
