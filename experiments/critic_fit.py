@@ -29,6 +29,7 @@ scores at every step are printed, none selected on the held-out cases. Writes
 from __future__ import annotations
 
 import argparse
+import functools
 import itertools
 import json
 import pathlib
@@ -143,6 +144,28 @@ def fit_logistic(X, y, l2: float = 1.0, iterations: int = 30):
     return lambda Z: np.concatenate([(Z - mu) / sd, np.ones((len(Z), 1))], 1) @ w, w / np.r_[sd, 1]
 
 
+def _mlp_logits(p, Z):
+    return jnp.tanh(Z @ p["w1"] + p["b1"]) @ p["w2"] + p["b2"]
+
+
+@functools.partial(jax.jit, static_argnames=("steps", "lr"))
+def _fit_mlp_params(params, A, t, l2, steps: int, lr: float):
+    """``fit_mlp``'s Adam loop, compiled once per width, row count and step budget (the same
+    folds recur for every penalty and width)."""
+    opt = optax.adam(lr)
+
+    def loss(p):
+        bce = optax.sigmoid_binary_cross_entropy(_mlp_logits(p, A), t).mean()
+        return bce + l2 * (jnp.sum(p["w1"] ** 2) + jnp.sum(p["w2"] ** 2))
+
+    def body(_, c):
+        p, s = c
+        upd, s = opt.update(jax.grad(loss)(p), s, p)
+        return optax.apply_updates(p, upd), s
+
+    return jax.lax.fori_loop(0, steps, body, (params, opt.init(params)))[0]
+
+
 def fit_mlp(X, y, hidden: int, l2: float = 1e-3, steps: int = 3000, lr: float = 3e-3,
             seed: int = 0):
     """A one-hidden-layer (``hidden`` tanh units) logistic model on standardised features,
@@ -155,26 +178,8 @@ def fit_mlp(X, y, hidden: int, l2: float = 1e-3, steps: int = 3000, lr: float = 
     params = {"w1": jax.random.normal(k1, (X.shape[1], hidden)) / np.sqrt(X.shape[1]),
               "b1": jnp.zeros(hidden), "w2": jax.random.normal(k2, (hidden,)) / np.sqrt(hidden),
               "b2": jnp.zeros(())}
-
-    def logits(p, Z):
-        return jnp.tanh(Z @ p["w1"] + p["b1"]) @ p["w2"] + p["b2"]
-
-    def loss(p):
-        bce = optax.sigmoid_binary_cross_entropy(logits(p, A), t).mean()
-        return bce + l2 * (jnp.sum(p["w1"] ** 2) + jnp.sum(p["w2"] ** 2))
-
-    opt = optax.adam(lr)
-
-    @jax.jit
-    def fit(p):
-        def body(_, c):
-            p, s = c
-            upd, s = opt.update(jax.grad(loss)(p), s, p)
-            return optax.apply_updates(p, upd), s
-        return jax.lax.fori_loop(0, steps, body, (p, opt.init(p)))[0]
-
-    params = fit(params)
-    return lambda Z: np.asarray(logits(params, jnp.asarray((Z - mu) / sd, jnp.float32)),
+    params = _fit_mlp_params(params, A, t, jnp.float32(l2), steps=steps, lr=lr)
+    return lambda Z: np.asarray(_mlp_logits(params, jnp.asarray((Z - mu) / sd, jnp.float32)),
                                 np.float64), None
 
 
