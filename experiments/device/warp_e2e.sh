@@ -9,7 +9,10 @@
 # two calls: E2E_STEPS=tests, then E2E_STEPS=train and E2E_STEPS=eval (train's set-up and
 # compile outlasted 170 s on an H200 in session 44; default: all three, over 600 s). Train runs
 # 10-object scenes: its held-out comparison after the iterations is 4 methods x objects // 2
-# cycles (at 20 objects, 40 cycles of about 20 s on warp, more than a call in session 46).
+# cycles (at 20 objects, 40 cycles of about 20 s on warp, more than a call in session 46). On a
+# fresh machine Warp's kernels compile first and the comparison outlasts the call (session 50):
+# E2E_STEPS=train again on the warm machine resumes the run (--resume) and ends it. Warp's
+# per-step solver warnings and module-load lines are left out of the log.
 source experiments/device/setup.sh
 [ -d /tmp/site/warp ] || { echo "warp-lang not installed on this machine: run warp.sh first"; exit 3; }
 if [ -f .pyt/pytest.tar.xz ] && [ ! -d /tmp/site/_pytest ]; then
@@ -21,9 +24,11 @@ if [[ $steps == *" tests "* ]]; then
     tests/test_grasp_physics.py tests/test_robot_env.py -k "warp" 2>&1 | tee -a $L || failed+=" tests"
 fi
 if [[ $steps == *" train "* ]]; then
+  resume=""; [ -f /tmp/trwarp/checkpoint.msgpack ] && resume=--resume  # an earlier call's run
   timeout ${E2E_TRAIN_S:-560} python -m apeg_mjx.train --impl warp --num-envs ${E2E_ENVS:-64} \
     --objects 10 --clutter moderate --scenes 16 --eval-scenes 2 --iterations 3 \
-    --warmup-iterations 1 --eval-rounds 1 --time-limit 90 --out /tmp/trwarp 2>&1 | tee -a $L \
+    --warmup-iterations 1 --eval-rounds 1 --time-limit 90 --out /tmp/trwarp $resume 2>&1 \
+    | grep -v "iterations limit reached\|To disable the print\|load on device" | tee -a $L \
     || failed+=" train"
 fi
 if [[ $steps == *" eval "* ]]; then
