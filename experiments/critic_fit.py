@@ -108,6 +108,10 @@ def set_folds(case, has, scored, folds: int) -> np.ndarray:
 
 
 FEATURES = ("confidence", "most confident", "width", *GEOMETRY_FEATURES, "candidates")
+# GEOMETRY_FEATURES' point counts again on the grasp region's own points alone: beside the
+# counts on every point around it, they tell the object's own points in the gripper's way from
+# its neighbours' and the table's.
+OWN_FEATURES = tuple(f"own {name}" for name in GEOMETRY_FEATURES[3:])
 
 
 def grasp_features(prop) -> np.ndarray:
@@ -126,6 +130,12 @@ def grasp_features(prop) -> np.ndarray:
     count = np.broadcast_to(mask.sum(1, keepdims=True), score.shape)
     return np.concatenate([np.stack([score, top, np.asarray(prop.width)], -1),
                            np.asarray(geo), np.log1p(count)[..., None]], -1).astype(np.float64)
+
+
+def own_point_counts(prop) -> np.ndarray:
+    """(N, K, 3) ``OWN_FEATURES`` of proposals whose cloud is the grasp region's own points
+    (``cloud_radius`` 0): the last three of ``grasp_features``' geometry, on that cloud."""
+    return grasp_features(prop)[..., 3 + 3:3 + len(GEOMETRY_FEATURES)]
 
 
 def fit_logistic(X, y, l2: float = 1.0, iterations: int = 30):
@@ -321,14 +331,25 @@ def feature_fit(level, record, more, args, t):
     if args.shape_features:  # each grasp against the region's own points (Proposal.shape)
         X = np.concatenate([X, np.asarray(prop.shape, np.float64)], -1)
         names = FEATURES + SHAPE_FEATURES
+    without_own = X
+    if args.own_features:  # the same starts and candidates, the cloud the region's own points
+        own = labelled_set(level, record, more, 0.0, args.seed, policy=args.policy,
+                           points=args.feature_points)[3]
+        X = np.concatenate([X, own_point_counts(own)], -1)
+        names = names + OWN_FEATURES
     has = lab["valid"].any(1)
     fold = set_folds(case, has, scored, args.folds)
-    held = np.zeros(lab["valid"].shape)
-    for f in range(args.folds):
-        tr = (fold != f)[:, None] & lab["valid"] & has[:, None]
-        te = np.nonzero(fold == f)[0]
-        predict, _ = fit_logistic(X[tr], lab["lift"][tr].astype(float))
-        held[te] = predict(X[te].reshape(-1, X.shape[-1])).reshape(len(te), -1)
+
+    def held_out(X):  # each fold's starts valued by the fit on the other folds'
+        held = np.zeros(lab["valid"].shape)
+        for f in range(args.folds):
+            tr = (fold != f)[:, None] & lab["valid"] & has[:, None]
+            te = np.nonzero(fold == f)[0]
+            predict, _ = fit_logistic(X[tr], lab["lift"][tr].astype(float))
+            held[te] = predict(X[te].reshape(-1, X.shape[-1])).reshape(len(te), -1)
+        return held
+
+    held = held_out(X)
     rows = np.nonzero(has & scored)[0]
     everything = lab["valid"] & has[:, None]
     _, weights = fit_logistic(X[everything], lab["lift"][everything].astype(float))
@@ -340,6 +361,16 @@ def feature_fit(level, record, more, args, t):
            "features": list(names),
            "weights_per_unit": dict(zip(names + ("bias",), weights.tolist())),
            "transfer": transfer(X, lab, case, has & scored)}
+    if args.own_features:  # what the own-point counts add, held out, with its interval
+        fewer = held_out(without_own)
+        row["own_features"] = {
+            "auc_lift_without": ranking_auc(fewer[rows], lab["lift"][rows], lab["valid"][rows]),
+            "minus_without": auc_difference(held[rows], fewer[rows], lab["lift"][rows],
+                                            lab["valid"][rows], case[rows])}
+        d = row["own_features"]
+        console.print(f"{level}: with the own-point counts held-out AUC lift "
+                      f"{row['auc_lift']:.3f}, without {d['auc_lift_without']:.3f}: "
+                      "{:+.3f} [{:+.3f}, {:+.3f}]".format(*d["minus_without"]))
     if args.feature_hidden:
         row["model_comparison"] = model_comparison(X, lab, case, fold, scored, level,
                                                    args.feature_hidden, args.feature_l2,
@@ -504,6 +535,10 @@ def main(argv=None):
     p.add_argument("--shape-features", action="store_true",
                    help="the feature fit also sees each grasp against its object's shape "
                         "(dsac.networks.SHAPE_FEATURES, from the region's own points)")
+    p.add_argument("--own-features", action="store_true",
+                   help="the feature fit also sees the geometry's point counts on the grasp "
+                        "region's own points alone (OWN_FEATURES; the starts computed again "
+                        "with cloud radius 0), and says what they add held out")
     p.add_argument("--feature-radius", type=float, default=0.1, metavar="M",
                    help="the features' cloud radius")
     p.add_argument("--feature-points", type=int, default=1024, help="the features' cloud points")
@@ -531,6 +566,8 @@ def main(argv=None):
     args = p.parse_args(argv)
     if args.feature_hidden and not args.features:
         p.error("--feature-hidden fits the hand-made features: it needs --features")
+    if args.own_features and not args.features:
+        p.error("--own-features adds to the hand-made features: it needs --features")
     if any(h < 1 for h in args.feature_hidden):
         p.error(f"--feature-hidden {args.feature_hidden}: each width must be at least 1")
     if any(l2 < 0 for l2 in args.feature_l2):
