@@ -1,7 +1,8 @@
 # Sourced at the start of every GPU-host call (the device tool). The first call carries .whl
 # (../shared/device/wheels.sh, coacd included: the decomposition cache's key reads its version)
 # and installs it to /tmp/site; later calls on the warm machine reuse
-# it. Carried parts of the warp-lang wheel (.warpa/part ...) are gathered under /tmp/warp-parts.
+# it. Carried parts of the warp-lang wheel (.warpa/part, .warpb/part, ...) are gathered under
+# /tmp/warp-parts.
 set -o pipefail
 export PYTHONUNBUFFERED=1
 if [ -d .whl ]; then
@@ -12,8 +13,8 @@ fi
 export PYTHONPATH=/tmp/site:$PWD
 export JAX_COMPILATION_CACHE_DIR=/tmp/jaxcache
 mkdir -p /tmp/warp-parts
-for d in .warpa .warpb .warpc; do [ -f $d/part ] && cp $d/part /tmp/warp-parts/${d#.}; done
-[ -f .warpa/sha256 ] && cp .warpa/sha256 /tmp/warp-parts/sha256
+for d in .warp?; do [ -f $d/part ] && cp $d/part /tmp/warp-parts/${d#.}; done
+for f in sha256 parts; do [ -f .warpa/$f ] && cp .warpa/$f /tmp/warp-parts/$f; done
 echo "call at $(date -u +%T)" >> /tmp/warp-parts/probe.txt
 cat /tmp/warp-parts/probe.txt; ls -la /tmp/warp-parts
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader; nproc

@@ -1,17 +1,19 @@
 # Issue 31 on the GPU host: warp-lang 1.18.0 (a 149 MB wheel) travels as the xz tarball of its
-# unpacked files (about 101 MB) in three carried parts made by warp_parts.sh: .warpa (with the
-# tarball's sha256) with .whl on the first call, then .warpb and .warpc, one a call on the warm
-# machine (setup.sh gathers them in /tmp/warp-parts). Once all three are there: the tarball's
-# sha256 checked, unpacked into /tmp/site, every file checked against the wheel's RECORD; then
+# unpacked files (about 101 MB) in the carried parts made by warp_parts.sh: .warpa (with the
+# tarball's sha256 and the list of parts) with .whl on the first call, then .warpb, .warpc, ...,
+# one a call on the warm machine (setup.sh gathers them in /tmp/warp-parts). Once all are there:
+# the tarball's sha256 checked, unpacked into /tmp/site, every file checked against the wheel's
+# RECORD; then
 # WARP_ARGS for the backend benchmark (default: c on every core and warp at two batches, both
 # levels, side by side on this host, into the json that bench.sh also fills). WARP_ARGS replaces
 # the whole list: name --jax-batch with no value, or an MJX row at batch 2 runs too.
 source experiments/device/setup.sh
 W=/tmp/warp-parts
 if [ ! -d /tmp/site/warp ]; then
-  for p in warpa warpb warpc; do
+  [ -f $W/parts ] || { echo "no part list: carry .warpa (with .whl on a fresh machine)"; exit 0; }
+  for p in $(cat $W/parts); do
     [ -f $W/$p ] || { echo "part $p not here yet: carry .${p} next"; exit 0; }; done
-  cat $W/warpa $W/warpb $W/warpc > /tmp/warp.tar.xz
+  (cd $W && cat $(cat parts)) > /tmp/warp.tar.xz
   echo "$(cat $W/sha256)  /tmp/warp.tar.xz" | sha256sum -c || exit 4
   python3 -c "import tarfile; tarfile.open('/tmp/warp.tar.xz').extractall('/tmp/site')" || exit 5
   python3 - <<'PY' || exit 5
