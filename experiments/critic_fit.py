@@ -135,7 +135,7 @@ def grasp_features(prop) -> np.ndarray:
 def own_point_counts(prop) -> np.ndarray:
     """(N, K, 3) ``OWN_FEATURES`` of proposals whose cloud is the grasp region's own points
     (``cloud_radius`` 0): the last three of ``grasp_features``' geometry, on that cloud."""
-    return grasp_features(prop)[..., 3 + 3:3 + len(GEOMETRY_FEATURES)]
+    return grasp_features(prop)[..., [FEATURES.index(n) for n in GEOMETRY_FEATURES[3:]]]
 
 
 def fit_logistic(X, y, l2: float = 1.0, iterations: int = 30):

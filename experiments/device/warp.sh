@@ -3,10 +3,10 @@
 # tarball's sha256 and the list of parts) with .whl on the first call, then .warpb, .warpc, ...,
 # one a call on the warm machine (setup.sh gathers them in /tmp/warp-parts). Once all are there:
 # the tarball's sha256 checked, unpacked into /tmp/site, every file checked against the wheel's
-# RECORD; then
-# WARP_ARGS for the backend benchmark (default: c on every core and warp at two batches, both
-# levels, side by side on this host, into the json that bench.sh also fills). WARP_ARGS replaces
-# the whole list: name --jax-batch with no value, or an MJX row at batch 2 runs too.
+# RECORD; then WARP_ARGS for the backend benchmark (default: c on every core and warp at two
+# batches, both levels, side by side on this host, into the json that bench.sh also fills).
+# WARP_ARGS replaces the whole list: name --jax-batch with no value, or an MJX row at batch 2
+# runs too.
 source experiments/device/setup.sh
 W=/tmp/warp-parts
 if [ ! -d /tmp/site/warp ]; then
