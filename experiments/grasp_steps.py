@@ -13,9 +13,11 @@ setting can beat).
 
     python experiments/grasp_steps.py --impl c                       # the step-budget sweep
     python experiments/grasp_steps.py --impl c jax --settings 0.002:1   # backends agreement
+    python experiments/grasp_steps.py --table a.json b.json             # earlier runs' rows
 
 Prints a table: per backend and setting, physics steps per grasp, the rate of outcomes equal to
-the reference's (the first backend's package setting), successes, and grasp attempts/s.
+the reference's (the first row) and to the backend's own first setting's, successes, and grasp
+attempts/s.
 """
 
 from __future__ import annotations
@@ -113,7 +115,17 @@ def main(argv=None):
     p.add_argument("--per-case", type=int, default=40, help="grasps per moderate case (at most)")
     p.add_argument("--threads", type=int, default=0, help="c backend threads (0 = all)")
     p.add_argument("--json", default=None)
+    p.add_argument("--table", nargs="+", default=None, metavar="JSON",
+                   help="print the table of earlier runs' --json files (rows in the given order; "
+                        "the same fixed grasps) and run nothing")
     args = p.parse_args(argv)
+    if args.table:
+        rows = [r for f in args.table for r in json.loads(open(f).read())["rows"]]
+        sizes = {len(r["outcome"]) for r in rows}
+        if len(sizes) != 1:
+            p.error(f"--table: the files' rows hold different grasp counts {sorted(sizes)}")
+        console.print(steps_table(rows, sizes.pop()))
+        return
     from apeg_mjx.cases import DEFAULT_CASES, load_cases
 
     scenes = load_cases(DEFAULT_CASES / "moderate")
@@ -130,22 +142,35 @@ def main(argv=None):
             console.log({k: v for k, v in r.items() if k not in ("outcome", "grasped")})
             if args.json:
                 atomic_write_text(args.json, json.dumps({"rows": rows}, indent=1))
+    console.print(steps_table(rows, len(case)))
+
+
+def steps_table(rows: list[dict], n_grasps: int) -> Table:
+    """The sweep's table: each row's agreement with the first row (the reference) and with its
+    own backend's first row (that backend's reference setting)."""
     ref = rows[0]
-    key = lambda r: list(zip(r["outcome"], r["grasped"]))  # noqa: E731
-    t = Table(title=f"Grasp outcomes vs the step budget, {len(case)} fixed moderate grasps "
+    own = {}
+    for r in rows:
+        own.setdefault(r["impl"], r)
+    t = Table(title=f"Grasp outcomes vs the step budget, {n_grasps} fixed moderate grasps "
                     f"(reference: {ref['impl']}, timestep {ref['dt']}, factor {ref['factor']})")
     for c in ("impl", "timestep s", "phase factor", "start jitter m", "steps/grasp",
-              "agree with ref",
-              "successes", "infeasible", "grasps/s"):
+              "agree with ref", "agree with own impl's first", "successes", "infeasible",
+              "grasps/s"):
         t.add_column(c, justify="right")
     for r in rows:
-        agree = np.mean([a == b for a, b in zip(key(r), key(ref))])
         o = np.asarray(r["outcome"])
         t.add_row(r["impl"], f"{r['dt']:.3f}", f"{r['factor']:.2f}", f"{r['jitter']:g}",
-                  str(r["steps"]),
-                  f"{agree:.3f}", str(int((o == 0).sum())), str(int((o == 2).sum())),
-                  f"{r['grasps_per_s']:.2f}")
-    console.print(t)
+                  str(r["steps"]), f"{outcome_agreement(r, ref):.3f}",
+                  f"{outcome_agreement(r, own[r['impl']]):.3f}", str(int((o == 0).sum())),
+                  str(int((o == 2).sum())), f"{r['grasps_per_s']:.2f}")
+    return t
+
+
+def outcome_agreement(row: dict, ref: dict) -> float:
+    """Share of the grasps whose outcome class and lifted object equal ``ref``'s."""
+    return float(np.mean([a == b and g == h for a, g, b, h in
+                          zip(row["outcome"], row["grasped"], ref["outcome"], ref["grasped"])]))
 
 
 if __name__ == "__main__":

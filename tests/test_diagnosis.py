@@ -105,6 +105,22 @@ def test_grasp_variants_parses_variants_and_names_a_bad_one(experiment_script):
             parse(bad)
 
 
+def test_step_sweep_agreement_counts_class_and_object_against_each_reference(experiment_script):
+    """The step sweep's agreement by hand: an outcome agrees only where class and lifted object
+    both equal the reference's; each backend is also compared with its own first row."""
+    steps = experiment_script("grasp_steps")
+    row = lambda impl, o, g: {"impl": impl, "dt": 0.002, "factor": 1.0, "jitter": 0.0,  # noqa: E731
+                              "steps": 450, "outcome": o, "grasped": g, "grasps_per_s": 1.0}
+    c2 = row("c", [0, 0, 1, 2], [3, 4, -1, -1])
+    warp2 = row("warp", [0, 0, 1, 1], [3, 5, -1, -1])  # another object lifted; a class changed
+    warp3 = row("warp", [0, 0, 1, 1], [3, 5, -1, -1])
+    assert steps.outcome_agreement(warp2, c2) == 0.5
+    assert steps.outcome_agreement(c2, c2) == 1.0
+    table = steps.steps_table([c2, warp2, warp3], 4)
+    cells = [list(col.cells) for col in table.columns]
+    assert cells[5] == ["1.000", "0.500", "0.500"] and cells[6] == ["1.000", "1.000", "1.000"]
+
+
 def test_critic_probes_against_hand_counts(experiment_script):
     """The headroom experiments' statistics: the within-start AUC counted by hand, the logistic
     fit recovering known weights, sideways moves perpendicular to the approach, and the grasp
