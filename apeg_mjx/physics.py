@@ -54,9 +54,9 @@ IMPLS = ("auto", "c", "jax") + (("warp",) if importlib.util.find_spec("warp") el
 AUTO_IMPL = {"cpu": "c", "gpu": "c", "cuda": "c", "tpu": "jax"}
 # Each backend's physics timestep (s) when ``EnvConfig.sim_dt`` is 0. The rule: the largest
 # whose grasp outcomes agree with the 2 ms reference on at least 95 % of fixed clutter grasps
-# (experiments/grasp_steps.py, experiments/README.md "Steps per grasp"): c 3 ms. MJX keeps the
-# reference until measured the same way.
-DEFAULT_SIM_DT = {"c": 0.003, "jax": 0.002, "warp": 0.002}
+# (experiments/grasp_steps.py, experiments/README.md "Steps per grasp"): c and warp 3 ms, each
+# against its own 2 ms run. MJX-JAX keeps the reference until measured the same way.
+DEFAULT_SIM_DT = {"c": 0.003, "jax": 0.002, "warp": 0.003}
 
 
 def check_impl(name: str, impl: str) -> None:
