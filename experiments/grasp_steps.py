@@ -13,6 +13,8 @@ setting can beat).
 
     python experiments/grasp_steps.py --impl c                       # the step-budget sweep
     python experiments/grasp_steps.py --impl c jax --settings 0.002:1   # backends agreement
+    python experiments/grasp_steps.py --impl jax --settings 0.002:1 --per-case 10 --chunk 16 \
+        --json F                             # MJX-JAX on a CPU, 16 at a time; rerun continues
     python experiments/grasp_steps.py --table a.json b.json             # earlier runs' rows
 
 Prints a table: per backend and setting, physics steps per grasp, the rate of outcomes equal to
@@ -70,18 +72,24 @@ def fixed_grasps(scenes, per_case: int):
 
 
 def run_setting(world, scenes, case, act, impl: str, dt: float, factor: float, threads: int,
-                jitter: float = 0.0, setup=None, **env_kw):
+                jitter: float = 0.0, setup=None, chunk: int = 0, done=None, progress=None,
+                **env_kw):
     """The fixed grasps executed on ``impl`` at timestep ``dt`` (0: the backend's) with every
-    phase's duration times ``factor``; ``env_kw``: other EnvConfig fields; ``setup(env)`` runs
-    before the compile."""
+    phase's duration times ``factor``, ``chunk`` grasps at a time (0: all at once; MJX-JAX's
+    grasp step needs about 0.2 GB an env); ``env_kw``: other EnvConfig fields; ``setup(env)``
+    runs before the compile. ``done``: an earlier partial result of this setting (its first
+    grasps' outcomes) to continue; ``progress(partial)`` is called after each chunk with the
+    grasps done so far. Each grasp's outcome is the same whatever the chunk (one simulation
+    each, its own key)."""
     base = EnvConfig()
-    cfg = EnvConfig(impl=impl, threads=threads, sim_dt=dt, warp_envs=len(case),
+    G = len(case)
+    n = min(chunk or G, G)
+    cfg = EnvConfig(impl=impl, threads=threads, sim_dt=dt, warp_envs=n,
                     **{p: getattr(base, p) * factor for p in PHASES}, **env_kw)
     loop = ClosedLoop.build(world, scenes, cfg)
     env = loop.env
     if setup is not None:
         setup(env)
-    G = len(case)
     if jitter:  # every object's start moved by up to +-jitter m in x, y and z
         shift = np.zeros(env.bank_qpos.shape, np.float32)
         noise = np.random.default_rng(0).uniform(-jitter, jitter, shift.shape)
@@ -90,20 +98,30 @@ def run_setting(world, scenes, case, act, impl: str, dt: float, factor: float, t
         env.bank_qpos = env.bank_qpos + shift
 
     @jax.jit
-    def grasp(keys, act):
-        st = jax.vmap(env.reset_to)(keys, jnp.asarray(case))
+    def grasp(keys, scene, act):
+        st = jax.vmap(env.reset_to)(keys, scene)
         out = jax.vmap(env.step)(st, act)
         return out.info["outcome"], out.info["grasped"]
 
-    keys = jax.random.split(jax.random.PRNGKey(1), G)
-    compiled = grasp.lower(keys, act).compile()
-    t0 = time.perf_counter()
-    outcome, grasped = jax.device_get(compiled(keys, act))
-    secs = time.perf_counter() - t0
+    keys = np.asarray(jax.random.split(jax.random.PRNGKey(1), G))
+    scene = np.asarray(case, np.int32)
+    pick = lambda idx: (keys[idx], scene[idx], jax.tree_util.tree_map(lambda x: x[idx], act))  # noqa: E731
+    compiled = grasp.lower(*pick(np.arange(n))).compile()
+    part = done or {"outcome": [], "grasped": [], "seconds": 0.0}
+    for start in range(len(part["outcome"]), G, n):
+        idx = np.minimum(np.arange(start, start + n), G - 1)  # the last chunk padded
+        t0 = time.perf_counter()
+        outcome, grasped = jax.device_get(compiled(*pick(idx)))
+        m = min(n, G - start)
+        part = {"outcome": part["outcome"] + outcome[:m].tolist(),
+                "grasped": part["grasped"] + grasped[:m].tolist(),
+                "seconds": part["seconds"] + time.perf_counter() - t0}
+        if progress is not None and len(part["outcome"]) < G:
+            progress(part)
     steps = sum(env.grasp_phase_steps().values())
     return {"impl": env.impl, "dt": env.dt, "factor": factor, "jitter": jitter, "steps": steps,
-            "outcome": outcome.tolist(), "grasped": grasped.tolist(), "seconds": secs,
-            "grasps_per_s": G / secs}
+            "outcome": part["outcome"], "grasped": part["grasped"], "seconds": part["seconds"],
+            "grasps_per_s": G / part["seconds"]}
 
 
 def main(argv=None):
@@ -114,11 +132,17 @@ def main(argv=None):
                    help="physics timestep (s), phase-time factor, start jitter (m)")
     p.add_argument("--per-case", type=int, default=40, help="grasps per moderate case (at most)")
     p.add_argument("--threads", type=int, default=0, help="c backend threads (0 = all)")
-    p.add_argument("--json", default=None)
+    p.add_argument("--chunk", type=int, default=0,
+                   help="grasps executed at once (0 = all; MJX-JAX on a CPU: 16 or so)")
+    p.add_argument("--json", default=None,
+                   help="rows written after each setting, progress after each chunk; an "
+                        "existing file's rows are kept and its unfinished setting continued")
     p.add_argument("--table", nargs="+", default=None, metavar="JSON",
                    help="print the table of earlier runs' --json files (rows in the given order; "
                         "the same fixed grasps) and run nothing")
     args = p.parse_args(argv)
+    if args.chunk < 0:
+        p.error(f"--chunk {args.chunk}: grasps at once must be >= 0 (0 = all)")
     if args.table:
         rows = [r for f in args.table for r in json.loads(open(f).read())["rows"]]
         sizes = {len(r["outcome"]) for r in rows}
@@ -132,16 +156,25 @@ def main(argv=None):
     world, case, act, _ = fixed_grasps(scenes, args.per_case)
     console.print(f"{len(case)} fixed grasps on {len(scenes)} moderate cases; jax "
                   f"{jax.__version__} {jax.devices()}")
-    rows = []
+    rows, partial = earlier_rows(args.json, len(case)) if args.json else ([], None)
+    save = lambda part=None: args.json and atomic_write_text(  # noqa: E731
+        args.json, json.dumps({"rows": rows} | ({"partial": part} if part else {}), indent=1))
     for impl in args.impl:
         for s in args.settings:
             dt, factor, *jit = (float(x) for x in s.split(":"))
+            key = {"impl": impl, "setting": s}
+            if any(r.get("setting") == s and r["impl"] == impl for r in rows):
+                console.print(f"{impl} {s}: kept from {args.json}")
+                continue
+            done = partial["done"] if partial and partial["key"] == key else None
+            if done:
+                console.print(f"{impl} {s}: continuing after {len(done['outcome'])} grasps")
             r = run_setting(world, scenes, case, act, impl, dt, factor, args.threads,
-                            jit[0] if jit else 0.0)
-            rows.append(r)
+                            jit[0] if jit else 0.0, chunk=args.chunk, done=done,
+                            progress=lambda part: save({"key": key, "done": part}))
+            rows.append(r | {"setting": s})
             console.log({k: v for k, v in r.items() if k not in ("outcome", "grasped")})
-            if args.json:
-                atomic_write_text(args.json, json.dumps({"rows": rows}, indent=1))
+            save()
     console.print(steps_table(rows, len(case)))
 
 
@@ -165,6 +198,21 @@ def steps_table(rows: list[dict], n_grasps: int) -> Table:
                   f"{outcome_agreement(r, own[r['impl']]):.3f}", str(int((o == 0).sum())),
                   str(int((o == 2).sum())), f"{r['grasps_per_s']:.2f}")
     return t
+
+
+def earlier_rows(path: str, n_grasps: int) -> tuple[list[dict], dict | None]:
+    """(rows, partial) of an earlier run's ``--json`` file at ``path`` (none if it does not
+    exist); raises, naming the file, if it holds another count of fixed grasps."""
+    import os
+
+    if not os.path.exists(path):
+        return [], None
+    d = json.loads(open(path).read())
+    counts = {len(r["outcome"]) for r in d["rows"]}
+    if counts - {n_grasps}:
+        raise SystemExit(f"{path}: its rows hold {sorted(counts)} grasps, this run {n_grasps} "
+                         f"(another --per-case?); give another --json")
+    return d["rows"], d.get("partial")
 
 
 def outcome_agreement(row: dict, ref: dict) -> float:

@@ -121,6 +121,37 @@ def test_step_sweep_agreement_counts_class_and_object_against_each_reference(exp
     assert cells[5] == ["1.000", "0.500", "0.500"] and cells[6] == ["1.000", "1.000", "1.000"]
 
 
+def test_grasp_steps_chunks_and_resume_give_the_all_at_once_outcomes(experiment_script):
+    """grasp_steps' fixed grasps run a few at a time (the last chunk padded), stopped after the
+    first chunk and continued from its partial result, equal the same grasps run at once."""
+    from apeg_mjx.scene_gen.scene import isolated_scenes
+
+    steps = experiment_script("grasp_steps")
+    scenes = isolated_scenes(("block_red", "can_soda"), 3)
+    world, case, act, _ = steps.fixed_grasps(scenes, 2)
+    assert len(case) >= 5  # two chunks of 4, the second padded
+
+    class Stop(Exception):
+        pass
+
+    saved = []
+
+    def stop_after_first(part):
+        saved.append(part)
+        raise Stop
+
+    with pytest.raises(Stop):
+        steps.run_setting(world, scenes, case, act, "c", 0.002, 1.0, 1, chunk=4,
+                          progress=stop_after_first)
+    assert len(saved[0]["outcome"]) == 4
+    resumed = steps.run_setting(world, scenes, case, act, "c", 0.002, 1.0, 1, chunk=4,
+                                done=json.loads(json.dumps(saved[0])))
+    whole = steps.run_setting(world, scenes, case, act, "c", 0.002, 1.0, 1)
+    assert len(resumed["outcome"]) == len(case)
+    assert resumed["outcome"] == whole["outcome"] and resumed["grasped"] == whole["grasped"]
+    assert (np.asarray(whole["outcome"]) == SUCCESS).any()  # not all alike by construction
+
+
 def test_critic_probes_against_hand_counts(experiment_script):
     """The headroom experiments' statistics: the within-start AUC counted by hand, the logistic
     fit recovering known weights, sideways moves perpendicular to the approach, and the grasp
