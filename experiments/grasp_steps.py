@@ -171,7 +171,8 @@ def main(argv=None):
                 console.print(f"{impl} {s}: continuing after {len(done['outcome'])} grasps")
             r = run_setting(world, scenes, case, act, impl, dt, factor, args.threads,
                             jit[0] if jit else 0.0, chunk=args.chunk, done=done,
-                            progress=lambda part: save({"key": key, "done": part}))
+                            progress=lambda part: save({"key": key, "grasps": len(case),
+                                                        "done": part}))
             rows.append(r | {"setting": s})
             console.log({k: v for k, v in r.items() if k not in ("outcome", "grasped")})
             save()
@@ -209,10 +210,13 @@ def earlier_rows(path: str, n_grasps: int) -> tuple[list[dict], dict | None]:
         return [], None
     d = json.loads(open(path).read())
     counts = {len(r["outcome"]) for r in d["rows"]}
+    partial = d.get("partial")
+    if partial:  # files written before the count was saved with the partial: the log's count
+        counts.add(partial.get("grasps", n_grasps))
     if counts - {n_grasps}:
         raise SystemExit(f"{path}: its rows hold {sorted(counts)} grasps, this run {n_grasps} "
                          f"(another --per-case?); give another --json")
-    return d["rows"], d.get("partial")
+    return d["rows"], partial
 
 
 def outcome_agreement(row: dict, ref: dict) -> float:

@@ -152,6 +152,20 @@ def test_grasp_steps_chunks_and_resume_give_the_all_at_once_outcomes(experiment_
     assert (np.asarray(whole["outcome"]) == SUCCESS).any()  # not all alike by construction
 
 
+def test_grasp_steps_refuses_an_earlier_json_of_another_grasp_count(experiment_script, tmp_path):
+    """An earlier --json is continued only where its rows and its unfinished setting hold as
+    many fixed grasps as this run: a partial of 3 grasps out of 5 is refused for a run of 4."""
+    steps = experiment_script("grasp_steps")
+    f = tmp_path / "steps.json"
+    part = {"key": {"impl": "jax", "setting": "0.002:1"}, "grasps": 5,
+            "done": {"outcome": [0, 1, 0], "grasped": [3, -1, 3], "seconds": 1.0}}
+    f.write_text(json.dumps({"rows": [], "partial": part}))
+    assert steps.earlier_rows(str(f), 5) == ([], part)
+    with pytest.raises(SystemExit, match=r"\[5\] grasps, this run 4"):
+        steps.earlier_rows(str(f), 4)
+    assert steps.earlier_rows(str(tmp_path / "none.json"), 4) == ([], None)
+
+
 def test_critic_probes_against_hand_counts(experiment_script):
     """The headroom experiments' statistics: the within-start AUC counted by hand, the logistic
     fit recovering known weights, sideways moves perpendicular to the approach, and the grasp
